@@ -1,0 +1,1 @@
+"""Subcommands of the ``fusionkit`` CLI, one module per area."""

@@ -1,0 +1,1 @@
+"""Readers and writers of the formats of this field (trajectories, recordings, calibration)."""
