@@ -175,7 +175,7 @@ def run_pipeline(
             raise InputError(f"{source}: the recording's calibration has no frame {missing[0]!r} "
                              f"(input.frames expects it)")
         profiler = Profiler(enabled=profile)
-        router = Router(graph, profiler=profiler, tree=tree)
+        router = Router(graph, profiler=profiler, tree=tree, output_dir=out)
         result.router = router
         if cfg.output.trajectory is not None:
             if out is not None:

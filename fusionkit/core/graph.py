@@ -18,6 +18,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -227,7 +228,7 @@ class Router:
     """
 
     def __init__(self, graph: Graph, *, profiler: Profiler | None = None,
-                 tree: TransformTree | None = None) -> None:
+                 tree: TransformTree | None = None, output_dir: Path | None = None) -> None:
         self.graph = graph
         self.profiler = profiler if profiler is not None else Profiler(enabled=False)
         self.tree = tree if tree is not None else graph.tree
@@ -242,7 +243,7 @@ class Router:
         self.instances: dict[str, Node] = {}
         self._subs: dict[str, list[tuple[str, Node, str]]] = {}
         for n in graph.nodes:
-            ctx = NodeContext(n.name, self._emitter(n), self.tree, self.profiler)
+            ctx = NodeContext(n.name, self._emitter(n), self.tree, self.profiler, output_dir)
             self.contexts[n.name] = ctx
             self.instances[n.name] = n.cls(n.name, n.config, ctx)
         for sname, subs in graph.subscribers.items():

@@ -10,6 +10,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, ClassVar, Literal, Protocol, runtime_checkable
 
 from pydantic import BaseModel
@@ -36,10 +37,11 @@ class NodeContext:
 
     ``emit(port, record)`` publishes on the stream wired to that output port.  ``counters`` is a
     plain dict the node may fill with integers (saturated samples, rejected updates, ...); the
-    pipeline copies it into ``run.json``.
+    pipeline copies it into ``run.json``.  ``output_dir`` is the run directory (None for in-memory
+    runs): sinks write their files there.
     """
 
-    __slots__ = ("_emit", "counters", "log", "name", "profiler", "tree")
+    __slots__ = ("_emit", "counters", "log", "name", "output_dir", "profiler", "tree")
 
     def __init__(
         self,
@@ -47,8 +49,10 @@ class NodeContext:
         emit: Callable[[str, Record], None],
         tree: TransformTree | None = None,
         profiler: Profiler | None = None,
+        output_dir: Path | None = None,
     ) -> None:
         self.name = name
+        self.output_dir = output_dir
         self._emit = emit
         self.tree = tree if tree is not None else TransformTree()
         self.profiler = profiler if profiler is not None else Profiler(enabled=False)
