@@ -45,7 +45,8 @@ def _typestore(ros1: bool) -> Any:
         return get_typestore(Stores.LATEST)
     store = get_typestore(Stores.ROS1_NOETIC)
     if "tf2_msgs/msg/TFMessage" not in store.types:
-        store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+        msgdef = "geometry_msgs/TransformStamped[] transforms"
+        store.register(get_types_from_msg(msgdef, "tf2_msgs/msg/TFMessage"))
     return store
 
 

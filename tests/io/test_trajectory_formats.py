@@ -91,7 +91,8 @@ def test_evo_reference_files_read(shared_data) -> None:  # type: ignore[no-untyp
     assert len(euroc) == 16702
     row = (d / "V102_groundtruth.csv").read_text().splitlines()[1].split(",")
     assert euroc.t_ns[0] == int(row[0])
-    np.testing.assert_allclose(euroc.quat_xyzw[0], [float(row[5]), float(row[6]), float(row[7]), float(row[4])])
+    q_wxyz = [float(v) for v in row[4:8]]
+    np.testing.assert_allclose(euroc.quat_xyzw[0], [*q_wxyz[1:], q_wxyz[0]])
     tum = read_tum(d / "fr2_desk_groundtruth.txt")
     assert len(tum) == 20957
 
