@@ -350,8 +350,8 @@ def read_urdf_fixed_joints(path: str | Path) -> Calibration:
         if parent is None or child is None or not parent.get("link") or not child.get("link"):
             raise InputError(f"{path}: joint {name!r}: expected <parent link=...> and <child link=...>")
         origin = joint.find("origin")
-        xyz = (0.0, 0.0, 0.0)
-        rpy = (0.0, 0.0, 0.0)
+        xyz: tuple[float, ...] = (0.0, 0.0, 0.0)
+        rpy: tuple[float, ...] = (0.0, 0.0, 0.0)
         if origin is not None:
             xyz = _numbers(origin.get("xyz", "0 0 0").split(), f"{path}: joint {name!r} origin xyz", 3)
             rpy = _numbers(origin.get("rpy", "0 0 0").split(), f"{path}: joint {name!r} origin rpy", 3)
