@@ -1,0 +1,82 @@
+"""An error-state extended Kalman filter in numpy.
+
+Predict (nominal state moved by the model, error covariance by its Jacobian)::
+
+    x⁻ = f(x, u, dt)
+    P⁻ = F P Fᵀ + Q
+
+Update with innovation ``y = z ⊟ h(x⁻)`` and the Joseph form, which keeps ``P`` symmetric and
+positive semi-definite even with a suboptimal gain::
+
+    S = H P⁻ Hᵀ + R
+    K = P⁻ Hᵀ S⁻¹
+    x = x⁻ ⊞ (K y)
+    P = (I - K H) P⁻ (I - K H)ᵀ + K R Kᵀ
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.linalg import cho_factor, cho_solve
+
+from fusionkit.core.filters.base import (
+    MeasurementModel,
+    ProcessModel,
+    UpdateResult,
+    numeric_measurement_jacobian,
+    numeric_process_jacobian,
+)
+from fusionkit.core.state import State, StateLayout
+
+__all__ = ["ErrorStateEKF"]
+
+F = NDArray[np.float64]
+
+
+class ErrorStateEKF:
+    """Error-state EKF over a :class:`~fusionkit.core.state.State` (see the module docstring)."""
+
+    def __init__(self, x: State, P: F) -> None:
+        P = np.asarray(P, dtype=float)
+        n = x.layout.size
+        if P.shape != (n, n):
+            raise ValueError(f"P has shape {P.shape}, expected ({n}, {n}) for blocks {x.layout.names()}")
+        self.x = x
+        self.P = P.copy()
+        self._I = np.eye(n)
+
+    @property
+    def layout(self) -> StateLayout:
+        return self.x.layout
+
+    def predict(self, model: ProcessModel, u: Any, dt: float) -> None:
+        Fm = model.jacobian(self.x, u, dt)
+        if Fm is None:
+            Fm = numeric_process_jacobian(model, self.x, u, dt)
+        Q = model.noise(self.x, u, dt)
+        self.x = model.propagate(self.x, u, dt)
+        self.P = Fm @ self.P @ Fm.T + Q  # P⁻ = F P Fᵀ + Q
+
+    def update(self, model: MeasurementModel, z: Any, R: F, gate: float | None = None) -> UpdateResult:
+        H = model.jacobian(self.x)
+        if H is None:
+            H = numeric_measurement_jacobian(model, self.x)
+        y = model.residual(z, model.predict(self.x))  # y = z ⊟ h(x⁻)
+        PHt = self.P @ H.T
+        S = H @ PHt + R  # S = H P Hᵀ + R
+        S = 0.5 * (S + S.T)
+        try:
+            cS = cho_factor(S, check_finite=False)
+        except np.linalg.LinAlgError:
+            return UpdateResult(False, float("inf"), y)
+        d2 = float(y @ cho_solve(cS, y, check_finite=False))
+        if gate is not None and not d2 <= gate:
+            return UpdateResult(False, d2, y)
+        K = cho_solve(cS, PHt.T, check_finite=False).T  # K = P Hᵀ S⁻¹
+        IKH = self._I - K @ H
+        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
+        self.x = self.x.boxplus(K @ y)
+        return UpdateResult(True, d2, y)

@@ -1,0 +1,147 @@
+"""IMU-driven prediction of the navigation state (see :func:`fusionkit.core.state.imu_state_layout`).
+
+With the sample's rate ``ω_m`` and specific force ``f_m`` held over ``dt`` (world z up,
+``g = (0, 0, -gravity)``)::
+
+    ω = ω_m - b_g,   f = f_m - b_a,   a = R f + g
+    R⁺ = R Exp(ω dt)
+    p⁺ = p + v dt + ½ a dt²
+    v⁺ = v + a dt
+    b_a⁺ = b_a,  b_g⁺ = b_g,  scale⁺ = scale,  vmap⁺ = vmap        (random walks)
+
+Error-state Jacobian (right-perturbed rotation, ``[·]×`` the skew matrix, ``J_r`` SO(3)'s right Jacobian)::
+
+    ∂δp/∂δv = I dt      ∂δp/∂δθ = -½ R [f]× dt²    ∂δp/∂δb_a = -½ R dt²
+    ∂δv/∂δθ = -R [f]× dt                            ∂δv/∂δb_a = -R dt
+    ∂δθ/∂δθ = Exp(ω dt)ᵀ                            ∂δθ/∂δb_g = -J_r(ω dt) dt
+
+Process noise from the continuous densities (white accel ``σ_a``, gyro ``σ_g``, bias random walks
+``σ_ba``, ``σ_bg``, scale random walk ``σ_s``) integrated over ``dt``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fusionkit.core.state import State, StateLayout
+
+__all__ = ["ImuInput", "ImuNoise", "ImuProcessModel", "exp_so3_fast", "right_jacobian_so3", "skew"]
+
+F = NDArray[np.float64]
+
+
+def skew(w: F) -> F:
+    """``skew(w) @ v == cross(w, v)``."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def exp_so3_fast(w: F) -> F:
+    """Rodrigues' formula, numpy only."""
+    theta2 = float(w @ w)
+    K = skew(w)
+    if theta2 < 1e-16:
+        return np.eye(3) + K + 0.5 * (K @ K)
+    theta = np.sqrt(theta2)
+    return np.eye(3) + (np.sin(theta) / theta) * K + ((1.0 - np.cos(theta)) / theta2) * (K @ K)
+
+
+def right_jacobian_so3(w: F) -> F:
+    """``J_r(w)``: ``Exp(w + δ) ≈ Exp(w) Exp(J_r(w) δ)``."""
+    theta2 = float(w @ w)
+    K = skew(w)
+    if theta2 < 1e-12:
+        return np.eye(3) - 0.5 * K + (K @ K) / 6.0
+    theta = np.sqrt(theta2)
+    return (np.eye(3) - ((1.0 - np.cos(theta)) / theta2) * K
+            + ((theta - np.sin(theta)) / (theta2 * theta)) * (K @ K))
+
+
+@dataclass(frozen=True)
+class ImuInput:
+    """One IMU sample as the process input: rate (rad/s) and specific force (m/s^2) in the IMU frame."""
+
+    gyro_rad_s: F
+    accel_m_s2: F
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    """Continuous-time noise densities (the Kalibr / EuRoC sensor.yaml convention)."""
+
+    accel_noise_density: float = 2.0e-3  #: m/s^2/sqrt(Hz)
+    gyro_noise_density: float = 1.7e-4  #: rad/s/sqrt(Hz)
+    accel_random_walk: float = 3.0e-3  #: m/s^3/sqrt(Hz)
+    gyro_random_walk: float = 1.9e-5  #: rad/s^2/sqrt(Hz)
+    scale_random_walk: float = 0.0  #: (visual units per metre)/sqrt(s)
+    map_random_walk: float = 0.0  #: m/sqrt(s) and rad/sqrt(s) on every vmap block
+
+
+class ImuProcessModel:
+    """Strapdown propagation on ``layout`` (needs ``p``, ``v``, ``R``, ``ba``, ``bg``; others held)."""
+
+    def __init__(self, layout: StateLayout, noise: ImuNoise, gravity_m_s2: float = 9.81) -> None:
+        self.layout = layout
+        self.noise_params = noise
+        self.g = np.array([0.0, 0.0, -gravity_m_s2])
+        self._ip = layout.slice("p").start
+        self._iv = layout.slice("v").start
+        self._ith = layout.slice("R").start
+        self._iba = layout.slice("ba").start
+        self._ibg = layout.slice("bg").start
+        n = layout.size
+        self._n = n
+        self._I = np.eye(n)
+        self._scale = layout.slice("scale") if "scale" in layout else None
+        self._maps = [layout.slice(b.name) for b in layout if b.kind == "pose"]
+
+    def propagate(self, x: State, u: ImuInput, dt: float) -> State:
+        vals = x.values
+        w = u.gyro_rad_s - vals["bg"]
+        f = u.accel_m_s2 - vals["ba"]
+        R = vals["R"]
+        a = R @ f + self.g
+        out = x.copy()
+        out.values["R"] = R @ exp_so3_fast(w * dt)
+        out.values["p"] = vals["p"] + vals["v"] * dt + 0.5 * dt * dt * a
+        out.values["v"] = vals["v"] + a * dt
+        return out
+
+    def jacobian(self, x: State, u: ImuInput, dt: float) -> F:
+        vals = x.values
+        w = u.gyro_rad_s - vals["bg"]
+        f = u.accel_m_s2 - vals["ba"]
+        R = vals["R"]
+        Fm = self._I.copy()
+        ip, iv, ith, iba, ibg = self._ip, self._iv, self._ith, self._iba, self._ibg
+        Rf = R @ skew(f)
+        Fm[ip:ip + 3, iv:iv + 3] = np.eye(3) * dt
+        Fm[ip:ip + 3, ith:ith + 3] = -0.5 * dt * dt * Rf
+        Fm[ip:ip + 3, iba:iba + 3] = -0.5 * dt * dt * R
+        Fm[iv:iv + 3, ith:ith + 3] = -dt * Rf
+        Fm[iv:iv + 3, iba:iba + 3] = -dt * R
+        wdt = w * dt
+        Fm[ith:ith + 3, ith:ith + 3] = exp_so3_fast(wdt).T
+        Fm[ith:ith + 3, ibg:ibg + 3] = -dt * right_jacobian_so3(wdt)
+        return Fm
+
+    def noise(self, x: State, u: ImuInput, dt: float) -> F:
+        nz = self.noise_params
+        Q = np.zeros((self._n, self._n))
+        qa = nz.accel_noise_density**2
+        ip, iv, ith, iba, ibg = self._ip, self._iv, self._ith, self._iba, self._ibg
+        for k in range(3):
+            Q[ip + k, ip + k] = qa * dt**3 / 3.0
+            Q[ip + k, iv + k] = Q[iv + k, ip + k] = qa * dt**2 / 2.0
+            Q[iv + k, iv + k] = qa * dt
+            Q[ith + k, ith + k] = nz.gyro_noise_density**2 * dt
+            Q[iba + k, iba + k] = nz.accel_random_walk**2 * dt
+            Q[ibg + k, ibg + k] = nz.gyro_random_walk**2 * dt
+        if self._scale is not None and nz.scale_random_walk > 0:
+            Q[self._scale, self._scale] = nz.scale_random_walk**2 * dt
+        if nz.map_random_walk > 0:
+            for sl in self._maps:
+                Q[sl, sl] = np.eye(6) * nz.map_random_walk**2 * dt
+        return Q

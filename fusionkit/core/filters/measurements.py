@@ -1,0 +1,187 @@
+"""Measurement models on the navigation state, with analytic Jacobians (checked against central
+differences in the tests).  Each chooses its fused dimensions by name.
+
+Dimension names: ``x y z`` (position), ``roll pitch yaw`` (orientation), ``vx vy vz`` (velocity).
+Selecting all of ``roll pitch yaw`` fuses the full rotation through its tangent ``log(R̂ᵀ R)``;
+a subset fuses the named Euler angles (ZYX, world yaw first) as wrapped differences.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from fusionkit.core.filters.inertial import skew
+from fusionkit.core.state import State, StateLayout, log_so3_fast
+
+__all__ = [
+    "POSE_DIMS",
+    "VELOCITY_DIMS",
+    "PoseMeasurement",
+    "PositionMeasurement",
+    "VelocityMeasurement",
+    "pose_of",
+]
+
+F = NDArray[np.float64]
+
+POSE_DIMS: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
+VELOCITY_DIMS: tuple[str, ...] = ("vx", "vy", "vz")
+
+
+def _wrap(a: F) -> F:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+class PositionMeasurement:
+    """World position of a point at ``lever_arm_m`` in the IMU frame (a GPS antenna): ``z = p + R l``."""
+
+    def __init__(self, layout: StateLayout, measures: Sequence[str] = ("x", "y", "z"),
+                 lever_arm_m: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+        self.axes = np.array([("x", "y", "z").index(m) for m in measures])
+        self.dim = len(self.axes)
+        self.l = np.asarray(lever_arm_m, dtype=float)
+        self._ip = layout.slice("p").start
+        self._ith = layout.slice("R").start
+        self._n = layout.size
+
+    def predict(self, x: State) -> F:
+        return np.asarray((x.values["p"] + x.values["R"] @ self.l)[self.axes])
+
+    def residual(self, z: F, z_hat: F) -> F:
+        return np.asarray(z, dtype=float) - z_hat
+
+    def jacobian(self, x: State) -> F:
+        H = np.zeros((3, self._n))
+        H[:, self._ip:self._ip + 3] = np.eye(3)
+        H[:, self._ith:self._ith + 3] = -x.values["R"] @ skew(self.l)
+        return H[self.axes]
+
+
+class VelocityMeasurement:
+    """Velocity in the world (``frame="world"``) or in the IMU frame (``"body"``: ``Rᵀ v``, wheel
+    odometry, zero-velocity updates)."""
+
+    def __init__(self, layout: StateLayout, measures: Sequence[str] = VELOCITY_DIMS,
+                 frame: str = "world") -> None:
+        self.axes = np.array([VELOCITY_DIMS.index(m) for m in measures])
+        self.dim = len(self.axes)
+        self.frame = frame
+        self._iv = layout.slice("v").start
+        self._ith = layout.slice("R").start
+        self._n = layout.size
+
+    def predict(self, x: State) -> F:
+        v = x.values["v"]
+        if self.frame == "body":
+            v = x.values["R"].T @ v
+        return np.asarray(v[self.axes])
+
+    def residual(self, z: F, z_hat: F) -> F:
+        return np.asarray(z, dtype=float) - z_hat
+
+    def jacobian(self, x: State) -> F:
+        H = np.zeros((3, self._n))
+        if self.frame == "body":
+            Rt = x.values["R"].T
+            H[:, self._iv:self._iv + 3] = Rt
+            H[:, self._ith:self._ith + 3] = skew(Rt @ x.values["v"])
+        else:
+            H[:, self._iv:self._iv + 3] = np.eye(3)
+        return H[self.axes]
+
+
+def pose_of(R: F, p: F, T_imu_sensor: F) -> tuple[F, F]:
+    """World pose ``(p, R)`` of a sensor rigidly mounted at ``T_imu_sensor`` on an IMU at ``(p, R)``."""
+    return p + R @ T_imu_sensor[:3, 3], R @ T_imu_sensor[:3, :3]
+
+
+class PoseMeasurement:
+    """Pose of a sensor mounted at ``T_imu_sensor``, in the world or in a visual map's frame.
+
+    Without ``map_block``: ``z = (p + R l, R R_is)`` (a motion-capture or LIDAR pose in the world).
+    With ``map_block="vmap0"`` (``T_world_vmap = (p_wv, R_wv)``) and ``scaled=True`` (the ``scale``
+    block ``s``, visual units per metre)::
+
+        z_p = s R_wvᵀ (p + R l - p_wv)        z_R = R_wvᵀ R R_is
+
+    ``z`` is ``(p, R)``; the innovation is ``(z_p - ẑ_p, log(ẑ_Rᵀ z_R))`` in the chosen dimensions.
+    """
+
+    def __init__(self, layout: StateLayout, measures: Sequence[str] = POSE_DIMS,
+                 T_imu_sensor: F | None = None, map_block: str | None = None, scaled: bool = False) -> None:
+        unknown = [m for m in measures if m not in POSE_DIMS]
+        if unknown or not measures:
+            raise ValueError(f"pose dimensions must be among {POSE_DIMS}, got {list(measures)}")
+        self.measures = tuple(measures)
+        self.pos_axes = np.array([POSE_DIMS.index(m) for m in measures if m in ("x", "y", "z")], dtype=int)
+        rot = [m for m in ("roll", "pitch", "yaw") if m in measures]
+        self.full_rotation = len(rot) == 3
+        self.euler_axes = np.array([("yaw", "pitch", "roll").index(m) for m in rot], dtype=int)
+        self.dim = len(self.pos_axes) + len(rot)
+        T = np.eye(4) if T_imu_sensor is None else np.asarray(T_imu_sensor, dtype=float)
+        self.l = T[:3, 3].copy()
+        self.R_is = T[:3, :3].copy()
+        self.map_block = map_block
+        self.scaled = scaled
+        self._n = layout.size
+        self._ip = layout.slice("p").start
+        self._ith = layout.slice("R").start
+        self._is = layout.slice("scale").start if scaled else None
+        self._im = layout.slice(map_block).start if map_block is not None else None
+
+    def predict(self, x: State) -> tuple[F, F]:
+        vals = x.values
+        p_c = vals["p"] + vals["R"] @ self.l
+        R_c = vals["R"] @ self.R_is
+        if self.map_block is None:
+            return p_c, R_c
+        p_wv, R_wv = vals[self.map_block]
+        s = float(vals["scale"][0]) if self.scaled else 1.0
+        return s * (R_wv.T @ (p_c - p_wv)), R_wv.T @ R_c
+
+    def residual(self, z: Any, z_hat: Any) -> F:
+        p, R = z
+        p_hat, R_hat = z_hat
+        parts = [np.asarray(p, dtype=float)[self.pos_axes] - p_hat[self.pos_axes]]
+        if self.full_rotation:
+            parts.append(log_so3_fast(R_hat.T @ R))
+        elif len(self.euler_axes):
+            e = Rotation.from_matrix(R).as_euler("ZYX")
+            e_hat = Rotation.from_matrix(R_hat).as_euler("ZYX")
+            parts.append(_wrap(e - e_hat)[self.euler_axes])
+        return np.concatenate(parts)
+
+    def jacobian(self, x: State) -> F | None:
+        if len(self.euler_axes) and not self.full_rotation:
+            return None  # Euler subsets: central differences
+        vals = x.values
+        R = vals["R"]
+        H = np.zeros((6, self._n))
+        ip, ith = self._ip, self._ith
+        if self.map_block is None:
+            H[0:3, ip:ip + 3] = np.eye(3)
+            H[0:3, ith:ith + 3] = -R @ skew(self.l)
+            H[3:6, ith:ith + 3] = self.R_is.T
+        else:
+            p_wv, R_wv = vals[self.map_block]
+            s = float(vals["scale"][0]) if self.scaled else 1.0
+            p_c = vals["p"] + R @ self.l
+            q = R_wv.T @ (p_c - p_wv)
+            R_z = R_wv.T @ R @ self.R_is
+            im = self._im
+            assert im is not None
+            H[0:3, ip:ip + 3] = s * R_wv.T
+            H[0:3, ith:ith + 3] = -s * R_wv.T @ R @ skew(self.l)
+            H[0:3, im:im + 3] = -s * R_wv.T
+            H[0:3, im + 3:im + 6] = s * skew(q)
+            if self._is is not None:
+                H[0:3, self._is] = q
+            H[3:6, ith:ith + 3] = self.R_is.T
+            H[3:6, im + 3:im + 6] = -R_z.T
+        rows = list(self.pos_axes) + ([3, 4, 5] if self.full_rotation else [])
+        return H[rows]

@@ -1,0 +1,196 @@
+"""Differential tests of the estimators: UKF == KF == EKF on a linear model, EKF ~ UKF on the
+(mildly nonlinear) inertial model, analytic Jacobians against central differences, gating."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from fusionkit.core.filters import ErrorStateEKF, ErrorStateUKF, chi2_gate, make_filter
+from fusionkit.core.filters.base import numeric_measurement_jacobian, numeric_process_jacobian
+from fusionkit.core.filters.inertial import ImuInput, ImuNoise, ImuProcessModel
+from fusionkit.core.filters.measurements import PoseMeasurement, PositionMeasurement, VelocityMeasurement
+from fusionkit.core.frames import exp_so3
+from fusionkit.core.state import Block, State, StateLayout, imu_state_layout
+from fusionkit.sim.motion import helmet_walk
+
+DT = 0.1
+F_CV = np.array([[1, 0, DT, 0], [0, 1, 0, DT], [0, 0, 1, 0], [0, 0, 0, 1]], dtype=float)
+Q_CV = np.diag([1e-3, 1e-3, 1e-2, 2e-2])
+H_CV = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+
+
+class LinearModel:
+    """x⁺ = F x on one 4-vector block; z = H x."""
+
+    def propagate(self, x: State, u: object, dt: float) -> State:
+        out = x.copy()
+        out["s"] = F_CV @ x["s"]
+        return out
+
+    def jacobian(self, x: State, u: object, dt: float) -> np.ndarray:
+        return F_CV
+
+    def noise(self, x: State, u: object, dt: float) -> np.ndarray:
+        return Q_CV
+
+
+class LinearMeasurement:
+    dim = 2
+
+    def predict(self, x: State) -> np.ndarray:
+        return H_CV @ x["s"]
+
+    def residual(self, z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
+        return z - z_hat
+
+    def jacobian(self, x: State) -> np.ndarray | None:
+        return H_CV
+
+
+class LinearMeasurementNoJacobian(LinearMeasurement):
+    def jacobian(self, x: State) -> np.ndarray | None:
+        return None
+
+
+@pytest.mark.parametrize("kind", ["ekf", "ukf"])
+def test_equals_kalman_filter_on_a_linear_model(kind: str) -> None:
+    rng = np.random.default_rng(0)
+    lay = StateLayout([Block("s", "vector", 4)])
+    x0 = np.array([1.0, -2.0, 0.5, 0.1])
+    P0 = np.diag([1.0, 2.0, 0.5, 0.5])
+    kf = KalmanFilter(dim_x=4, dim_z=2)
+    kf.x, kf.P, kf.F, kf.Q, kf.H, kf.R = x0.copy(), P0.copy(), F_CV, Q_CV, H_CV, np.diag([0.3, 0.2])
+    flt = make_filter(kind, State(lay, {"s": x0}), P0)
+    model = LinearModel()
+    meas = LinearMeasurement() if kind == "ekf" else LinearMeasurementNoJacobian()
+    for _ in range(30):
+        z = rng.normal(size=2) * 3
+        kf.predict()
+        kf.update(z)
+        flt.predict(model, None, DT)
+        res = flt.update(meas, z, np.diag([0.3, 0.2]))
+        assert res.accepted
+    np.testing.assert_allclose(flt.x["s"], kf.x, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(flt.P, kf.P, rtol=1e-9, atol=1e-12)
+
+
+def _random_state(rng: np.random.Generator) -> State:
+    x = State(imu_state_layout())
+    x["p"] = rng.normal(size=3)
+    x["v"] = rng.normal(size=3)
+    x["R"] = exp_so3(rng.normal(size=3))
+    x["ba"] = 0.1 * rng.normal(size=3)
+    x["bg"] = 0.01 * rng.normal(size=3)
+    x["scale"] = [0.37]
+    x["vmap0"] = (rng.normal(size=3), exp_so3(rng.normal(size=3)))
+    return x
+
+
+def test_imu_jacobian_matches_central_differences() -> None:
+    rng = np.random.default_rng(3)
+    x = _random_state(rng)
+    model = ImuProcessModel(x.layout, ImuNoise())
+    for dt in (0.005, 0.05):
+        u = ImuInput(rng.normal(size=3), rng.normal(size=3) + [0, 0, 9.81])
+        np.testing.assert_allclose(model.jacobian(x, u, dt), numeric_process_jacobian(model, x, u, dt),
+                                   atol=1e-7)
+
+
+def test_measurement_jacobians_match_central_differences() -> None:
+    rng = np.random.default_rng(4)
+    x = _random_state(rng)
+    lay = x.layout
+    T = np.eye(4)
+    T[:3, :3] = exp_so3([0.1, -1.2, 0.4])
+    T[:3, 3] = [0.05, -0.02, 0.1]
+    models = [
+        PositionMeasurement(lay, ("x", "y", "z"), lever_arm_m=(0.3, 0.1, -0.2)),
+        PositionMeasurement(lay, ("x", "z")),
+        VelocityMeasurement(lay, frame="world"),
+        VelocityMeasurement(lay, ("vx", "vy"), frame="body"),
+        PoseMeasurement(lay, T_imu_sensor=T),
+        PoseMeasurement(lay, T_imu_sensor=T, map_block="vmap0", scaled=True),
+        PoseMeasurement(lay, ("x", "y", "z"), T_imu_sensor=T, map_block="vmap0", scaled=True),
+    ]
+    for m in models:
+        H = m.jacobian(x)
+        assert H is not None and H.shape == (m.dim, lay.size)
+        np.testing.assert_allclose(H, numeric_measurement_jacobian(m, x), atol=1e-7, err_msg=type(m).__name__)
+
+
+def test_euler_subset_residual_wraps_yaw() -> None:
+    lay = imu_state_layout()
+    m = PoseMeasurement(lay, ("x", "y", "yaw"))
+    z = (np.zeros(3), exp_so3([0.0, 0.0, np.pi - 0.01]))
+    z_hat = (np.zeros(3), exp_so3([0.0, 0.0, -np.pi + 0.01]))
+    np.testing.assert_allclose(m.residual(z, z_hat), [0.0, 0.0, -0.02], atol=1e-9)
+    assert m.jacobian(State(lay)) is None  # central differences for Euler subsets
+
+
+def _simulate(kind: str, seconds: float = 6.0) -> tuple[State, np.ndarray, np.ndarray]:
+    """IMU-driven filter on a helmet walk with noisy position fixes at 10 Hz; returns the end state."""
+    motion = helmet_walk(seconds, still_s=1.0)
+    rng = np.random.default_rng(7)
+    lay = imu_state_layout(n_visual_maps=0)
+    t = np.arange(0.0, seconds, 0.005)
+    gyro, acc = motion.gyro(t), motion.specific_force(t)
+    x = State(lay, {"p": motion.position(0.0).reshape(3), "R": motion.rotation(0.0).as_matrix().reshape(3, 3),
+                    "scale": [1.0]})
+    x["R"] = x["R"] @ exp_so3([0.02, -0.01, 0.03])
+    P = np.diag([1e-4] * 3 + [1e-4] * 3 + [1e-3] * 3 + [1e-3] * 3 + [1e-4] * 3 + [1e-6])
+    flt = make_filter(kind, x, P)
+    model = ImuProcessModel(lay, ImuNoise())
+    pos = PositionMeasurement(lay)
+    bias_a = np.array([0.05, -0.03, 0.02])
+    for i in range(len(t) - 1):
+        flt.predict(model, ImuInput(gyro[i], acc[i] + bias_a), 0.005)
+        if (i + 1) % 20 == 0:
+            z = motion.position(t[i + 1]).reshape(3) + rng.normal(scale=0.01, size=3)
+            flt.update(pos, z, np.eye(3) * 1e-4)
+    return flt.x, flt.P, motion.position(t[-1]).reshape(3)
+
+
+def test_ekf_and_ukf_agree_on_the_inertial_model() -> None:
+    xe, Pe, p_true = _simulate("ekf")
+    xu, Pu, _ = _simulate("ukf")
+    assert np.linalg.norm(xe["p"] - p_true) < 0.03
+    assert np.linalg.norm(xe["p"] - xu["p"]) < 2e-3
+    assert np.linalg.norm(xe["v"] - xu["v"]) < 5e-3
+    np.testing.assert_allclose(np.sqrt(np.diag(Pe)), np.sqrt(np.diag(Pu)), rtol=0.1)
+
+
+@pytest.mark.parametrize("cls", [ErrorStateEKF, ErrorStateUKF])
+def test_gate_rejects_an_outlier_and_leaves_the_filter_alone(cls: type) -> None:
+    lay = imu_state_layout(n_visual_maps=0)
+    flt = cls(State(lay), np.eye(lay.size) * 0.01)
+    pos = PositionMeasurement(lay)
+    gate = chi2_gate(3, 0.999)
+    P0 = flt.P.copy()
+    res = flt.update(pos, np.array([5.0, 0.0, 0.0]), np.eye(3) * 0.01, gate=gate)
+    assert not res.accepted and res.mahalanobis2 > gate
+    np.testing.assert_array_equal(flt.x["p"], np.zeros(3))
+    np.testing.assert_array_equal(flt.P, P0)
+    res = flt.update(pos, np.array([0.1, 0.0, 0.0]), np.eye(3) * 0.01, gate=gate)
+    assert res.accepted
+    assert flt.x["p"][0] == pytest.approx(0.05, rel=1e-6)
+
+
+def test_joseph_update_keeps_covariance_symmetric_positive() -> None:
+    rng = np.random.default_rng(5)
+    x = _random_state(rng)
+    flt = ErrorStateEKF(x, np.eye(x.layout.size) * 0.1)
+    model = ImuProcessModel(x.layout, ImuNoise())
+    m = PoseMeasurement(x.layout, map_block="vmap0", scaled=True)
+    for _ in range(200):
+        flt.predict(model, ImuInput(rng.normal(size=3), rng.normal(size=3) + [0, 0, 9.81]), 0.005)
+        z = m.predict(flt.x)
+        flt.update(m, (z[0] + rng.normal(scale=0.01, size=3), z[1]), np.eye(6) * 1e-6)
+    np.testing.assert_allclose(flt.P, flt.P.T, atol=1e-12)
+    assert np.linalg.eigvalsh(flt.P).min() > 0
+
+
+def test_bad_covariance_shape() -> None:
+    with pytest.raises(ValueError, match=r"P has shape \(3, 3\), expected \(22, 22\)"):
+        ErrorStateEKF(State(imu_state_layout()), np.eye(3))
