@@ -93,7 +93,7 @@ def test_imu_jacobian_matches_central_differences() -> None:
     x = _random_state(rng)
     model = ImuProcessModel(x.layout, ImuNoise())
     for dt in (0.005, 0.05):
-        u = ImuInput(rng.normal(size=3), rng.normal(size=3) + [0, 0, 9.81])
+        u = ImuInput(rng.normal(size=3), rng.normal(size=3) + np.array([0.0, 0.0, 9.81]))
         np.testing.assert_allclose(model.jacobian(x, u, dt), numeric_process_jacobian(model, x, u, dt),
                                    atol=1e-7)
 
@@ -184,7 +184,7 @@ def test_joseph_update_keeps_covariance_symmetric_positive() -> None:
     model = ImuProcessModel(x.layout, ImuNoise())
     m = PoseMeasurement(x.layout, map_block="vmap0", scaled=True)
     for _ in range(200):
-        flt.predict(model, ImuInput(rng.normal(size=3), rng.normal(size=3) + [0, 0, 9.81]), 0.005)
+        flt.predict(model, ImuInput(rng.normal(size=3), rng.normal(size=3) + np.array([0.0, 0.0, 9.81])), 0.005)
         z = m.predict(flt.x)
         flt.update(m, (z[0] + rng.normal(scale=0.01, size=3), z[1]), np.eye(6) * 1e-6)
     np.testing.assert_allclose(flt.P, flt.P.T, atol=1e-12)
