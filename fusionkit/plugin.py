@@ -61,7 +61,7 @@ class PluginInfo:
 
     name: str
     kind: str
-    cls: type
+    cls: Any
     plugin: str
     distribution: str
     version: str
@@ -178,7 +178,8 @@ def make_registry(pm: pluggy.PluginManager | None = None) -> Registry:
     reg = Registry(plugin_manager=pm)
     for impl in pm.hook.fusionkit_register_record_types.get_hookimpls():
         plugin = _plugin_of(pm, impl)[0]
-        for tname, cls in (impl.function() or {}).items():
+        types_: Mapping[str, Any] = impl.function() or {}  # type: ignore[assignment]
+        for tname, cls in types_.items():
             if tname in reg.record_types and reg.record_types[tname] is not cls:
                 raise PluginError(f"plugin {plugin!r}: record type {tname!r} is already registered")
             if not (isinstance(cls, type) and issubclass(cls, Record)):
@@ -189,7 +190,8 @@ def make_registry(pm: pluggy.PluginManager | None = None) -> Registry:
     for kind, hookname in kinds.items():
         for impl in getattr(pm.hook, hookname).get_hookimpls():
             plugin, dist, version, builtin = _plugin_of(pm, impl)
-            for cls in impl.function() or ():
+            classes: Iterable[Any] = impl.function() or ()
+            for cls in classes:
                 _check_node_class(cls, kind, plugin, reg)
                 name = cls.plugin_name
                 if name in reg.nodes:
@@ -198,7 +200,8 @@ def make_registry(pm: pluggy.PluginManager | None = None) -> Registry:
                 reg.nodes[name] = PluginInfo(name, kind, cls, plugin, dist, version, builtin)
     for impl in pm.hook.fusionkit_register_readers.get_hookimpls():
         plugin, dist, version, builtin = _plugin_of(pm, impl)
-        for cls in impl.function() or ():
+        readers: Iterable[Any] = impl.function() or ()  # type: ignore[assignment]
+        for cls in readers:
             for attr in ("reader_name", "Config", "probe", "streams", "iter_stream"):
                 if not hasattr(cls, attr):
                     raise PluginError(f"plugin {plugin!r}: reader {cls.__name__} lacks {attr!r}")

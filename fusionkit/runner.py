@@ -243,7 +243,7 @@ def _summarize(router: Router | None, sched: Scheduler | None, writer: TumStream
     first = [s["first_t_ns"] for s in streams.values() if s["first_t_ns"] is not None]
     last = [s["last_t_ns"] for s in streams.values() if s["last_t_ns"] is not None]
     if first and last:
-        span = (max(last) - min(first)) / 1e9  # type: ignore[operator]
+        span = (max(last) - min(first)) / 1e9
         data["recording_span_s"] = span
         data["realtime_factor"] = span / wall if wall > 0 else None
     if router is not None:

@@ -125,11 +125,11 @@ class SchedulerConfig(StrictModel):
 class PipelineConfig(StrictModel):
     name: str = Field("pipeline", description="A name for reports")
     description: str = Field("", description="What the pipeline is for")
-    input: InputConfig = Field(default_factory=InputConfig)  # type: ignore[arg-type]
+    input: InputConfig = Field(default_factory=InputConfig)
     frames: list[FrameDecl] = Field(default_factory=list)
     nodes: dict[str, NodeDecl] = Field(default_factory=dict)
-    output: OutputConfig = Field(default_factory=OutputConfig)  # type: ignore[arg-type]
-    scheduler: SchedulerConfig = Field(default_factory=SchedulerConfig)  # type: ignore[arg-type]
+    output: OutputConfig = Field(default_factory=OutputConfig)
+    scheduler: SchedulerConfig = Field(default_factory=SchedulerConfig)
 
     _source: str = PrivateAttr("<pipeline>")
     _text: str | None = PrivateAttr(None)

@@ -23,6 +23,7 @@ Named frames
 from __future__ import annotations
 
 import bisect
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -294,6 +295,6 @@ class TransformTree:
     def _compose_up(self, chain: list[str], t_ns: int | None) -> Mat:
         """``T_last_first`` for a chain of frames from a frame up to one of its ancestors."""
         T = np.eye(4)
-        for child, parent in zip(chain[:-1], chain[1:], strict=True):
+        for child, parent in itertools.pairwise(chain):
             T = self._edge(parent, child, t_ns) @ T
         return T

@@ -43,7 +43,7 @@ class NodeInstance:
 
     name: str
     plugin: str
-    cls: type
+    cls: Any
     config: BaseModel
     inputs: dict[str, str]
     outputs: dict[str, str]
@@ -129,7 +129,11 @@ def build_graph(cfg: PipelineConfig, registry: Any) -> Graph:
         cls = info.cls
         conf = validate_params(cls.Config, nd.params, source=source, prefix=["nodes", nname, "params"],
                                located=located)
-        _check_frames(conf, known_frames, lambda key, m: err(["nodes", nname, "params", key], m))
+        
+        def frame_error(key: str, m: str, nname: str = nname) -> Exception:
+            return err(["nodes", nname, "params", key], m)
+
+        _check_frames(conf, known_frames, frame_error)
         for port in nd.inputs:
             if _port_type(dict(cls.inputs), port) is None:
                 raise err(["nodes", nname, "inputs", port],

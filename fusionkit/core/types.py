@@ -105,7 +105,8 @@ class LaserScan(Record):
 
     def angles_rad(self) -> FloatArray:
         """Angle of every beam, in radians."""
-        return self.angle_min_rad + self.angle_increment_rad * np.arange(len(self.ranges_m))
+        return np.asarray(self.angle_min_rad + self.angle_increment_rad * np.arange(len(self.ranges_m)),
+                          dtype=np.float64)
 
 
 @dataclass(frozen=True, slots=True)

@@ -35,7 +35,7 @@ def module_state(module: ModuleType) -> dict[str, Any]:
     return state
 
 
-def check_node_contract(cls: type, *, n_records: int = 20,
+def check_node_contract(cls: Any, *, n_records: int = 20,
                         record_types: Mapping[str, type[Record]] | None = None) -> list[tuple[str, Record]]:
     """Check ``cls`` against :class:`fusionkit.core.node.Node`; return what it emitted.
 

@@ -53,6 +53,7 @@ def test_quaternion_orders() -> None:
     assert q_wxyz[0] == q_xyzw[3]
     np.testing.assert_array_equal(quat_wxyz_to_xyzw(q_wxyz), q_xyzw)
     p, q = pq_from_se3(se3_from_pq([1, 2, 3], q_xyzw))
+    np.testing.assert_array_equal(p, [1, 2, 3])
     assert q[3] >= 0
     np.testing.assert_allclose(np.abs(q @ q_xyzw), 1.0, atol=1e-12)
 

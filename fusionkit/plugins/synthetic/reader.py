@@ -54,7 +54,7 @@ class SyntheticReader:
         }
 
     def span_ns(self) -> tuple[int, int]:
-        return 0, int(round(self.config.seconds * 1e9))
+        return 0, round(self.config.seconds * 1e9)
 
     def frames(self) -> list[tuple[str, str, Any]]:
         return [("base_link", "imu", np.eye(4))]

@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from fusionkit_wheelodom.node import WheelOdometry, WheelOdometryConfig
 
 from fusionkit.core.node import NodeContext
 from fusionkit.core.types import PoseEstimate, TwistEstimate
 from fusionkit.testing import check_node_contract
-from fusionkit_wheelodom.node import WheelOdometry, WheelOdometryConfig
 
 
 def _drive(twists: list[TwistEstimate], **params: float) -> list[PoseEstimate]:
