@@ -92,11 +92,17 @@ def _check_streams(graph: Graph, reader: RecordingReader, source: str) -> dict[s
 
 
 class _Progress:
-    """A rich progress bar on stderr that appears only once a run has taken a couple of seconds."""
+    """A rich progress bar on stderr that appears only once a run has taken a couple of seconds.
 
-    def __init__(self, enabled: bool, span: tuple[int, int] | None) -> None:
-        self.enabled = enabled and span is not None and span[1] > span[0]
-        self.span = span
+    Progress is the fraction of the recording's time span dispatched when the reader knows its span,
+    else the fraction of its announced message count.
+    """
+
+    def __init__(self, enabled: bool, span: tuple[int, int] | None, total: int | None = None) -> None:
+        self.enabled = enabled and ((span is not None and span[1] > span[0]) or bool(total))
+        self.span = span if span is not None and span[1] > span[0] else None
+        self.total = total
+        self.seen = 0
         self.t_start = time.monotonic()
         self._bar: Any = None
         self._task: Any = None
@@ -105,12 +111,16 @@ class _Progress:
     def update(self, t_ns: int) -> None:
         if not self.enabled:
             return
+        self.seen += 1
         self._next_check -= 1
         if self._next_check > 0:
             return
         self._next_check = 500
-        assert self.span is not None
-        frac = min(1.0, max(0.0, (t_ns - self.span[0]) / (self.span[1] - self.span[0])))
+        if self.span is not None:
+            frac = (t_ns - self.span[0]) / (self.span[1] - self.span[0])
+        else:
+            frac = self.seen / (self.total or 1)
+        frac = min(1.0, max(0.0, frac))
         if self._bar is None:
             if time.monotonic() - self.t_start < 2.0:
                 return
@@ -194,7 +204,10 @@ def run_pipeline(
             max_lag_ns=int(sc.max_lag_ms * 1e6), droppable=frozenset(sc.droppable),
         )
         span_fn = getattr(reader, "span_ns", None)
-        prog = _Progress(progress, span_fn() if callable(span_fn) else None)
+        offered = reader.streams()
+        counts = [offered[src].count for src in mapping.values()]
+        total = sum(c for c in counts if c) if all(c is not None for c in counts) else None
+        prog = _Progress(progress, span_fn() if callable(span_fn) else None, total)
         if pm is not None:
             pm.hook.fusionkit_on_pipeline_start(pipeline=graph, output_dir=out)
         publish = router.publish
