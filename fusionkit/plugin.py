@@ -50,6 +50,9 @@ ENV_BLOCK = "FUSIONKIT_BLOCK_PLUGINS"
 BUILTIN_PLUGINS: Mapping[str, str] = {
     "synthetic": "fusionkit.plugins.synthetic",
     "imu_deadreckoning": "fusionkit.plugins.imu_deadreckoning",
+    "carmen": "fusionkit.plugins.carmen",
+    "hector_lidar": "fusionkit.plugins.hector_lidar",
+    "euroc": "fusionkit.plugins.euroc",
 }
 
 _DIST = "fusionkit"
