@@ -1,0 +1,76 @@
+"""Schema of ``hector_lidar``."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from fusionkit.core.config import FrameId, StrictModel
+
+
+class HectorConfig(StrictModel):
+    # -- map -------------------------------------------------------------------------------------------
+    resolution_m: float = Field(0.05, gt=0.005, le=1.0, description="Cell size of the finest map level, metres")
+    levels: int = Field(3, ge=1, le=6, description="Map levels; each coarser one has twice the cell size")
+    initial_size_m: float = Field(40.0, gt=1, description="Side of the square map at the start, metres (it "
+                                  "grows as needed)")
+    p_occupied: float = Field(0.9, gt=0.5, lt=1, description="Probability a hit cell is occupied (its log-odds "
+                              "is added per update)")
+    p_free: float = Field(0.4, gt=0, lt=0.5, description="Probability a cell a beam passed is occupied")
+    logodds_clamp: float = Field(8.0, gt=0, description="Log-odds stay within +- this (keeps the map adaptable)")
+    map_update_distance_m: float = Field(0.1, ge=0, description="Update the map when the pose moved this far "
+                                         "since the last update, metres")
+    map_update_angle_rad: float = Field(0.1, ge=0, description="... or turned this much, radians")
+    # -- scan preprocessing ----------------------------------------------------------------------------
+    min_range_m: float = Field(0.1, ge=0, description="Beams shorter than this are ignored, metres")
+    max_range_m: float = Field(30.0, gt=0, description="Beams longer than this are ignored, metres")
+    min_points: int = Field(20, ge=3, description="A scan with fewer usable points is skipped (counted)")
+    beams: int | None = Field(None, ge=1, description="Declared beam count; a scan with fewer ranges is "
+                              "skipped (counted).  None: the first scan's count")
+    # -- matching --------------------------------------------------------------------------------------
+    gn_iterations: int = Field(6, ge=1, le=50, description="Gauss-Newton iterations per map level")
+    coarse_stride: int = Field(1, ge=1, le=4, description="Level l uses every coarse_stride**l-th point")
+    search: Literal["always", "on_poor_match", "never"] = Field(
+        "on_poor_match", description="Correlative search seeding Gauss-Newton: always; only when Gauss-Newton "
+                                     "from the prediction matches worse than poor_match_score; never")
+    poor_match_score: float = Field(0.6, ge=0, le=1, description="Mean occupancy at the end points below which "
+                                    "a match counts as poor (0..1)")
+    search_window_m: float = Field(1.2, ge=0, description="Correlative search: +- translation around the "
+                                   "prediction, metres")
+    search_window_rad: float = Field(1.4, ge=0, le=3.2, description="Correlative search: +- rotation, radians")
+    search_step_rad: float = Field(0.02, gt=0, description="Correlative search: rotation step, radians")
+    search_level: int = Field(2, ge=0, description="Map level the correlative search runs on (0 finest; "
+                              "clipped to the coarsest)")
+    search_blur_cells: float = Field(1.0, ge=0, description="Gaussian blur of the hit map the search scores, "
+                                     "cells of its level")
+    search_motion_penalty: float = Field(0.02, ge=0, description="Search score lost per metre and radian away "
+                                         "from the prediction (score is 0..1)")
+    motion_model: Literal["constant_velocity", "static"] = Field(
+        "constant_velocity", description="Prediction without a prior: repeat the last scan-to-scan motion, or "
+                                         "stay put")
+    prior_timeout_s: float = Field(0.5, gt=0, description="A prior pose older than this at scan time is not used, s")
+    # -- attitude compensation -------------------------------------------------------------------------
+    attitude: Literal["auto", "imu", "off"] = Field(
+        "auto", description="Level the scans with the IMU's roll and pitch: imu (required), auto (when an imu "
+                            "stream is wired), off")
+    tilt_gain: float = Field(0.02, ge=0, le=1, description="Tilt filter weight of measured gravity per IMU "
+                             "sample, when the IMU gives no orientation (0..1)")
+    sensor_height_m: float = Field(1.7, gt=0, description="Height of the scanner above the ground, metres")
+    ground_margin_m: float = Field(0.2, ge=0, description="Points lower than sensor_height - ground_margin "
+                                   "below the scanner hit the ground and are dropped, metres")
+    imu_timeout_s: float = Field(0.2, gt=0, description="An IMU attitude older than this at scan time is not "
+                                 "used (the scan is used unlevelled, counted), s")
+    # -- output ----------------------------------------------------------------------------------------
+    covariance_floor: tuple[float, float, float] = Field(
+        (1e-4, 1e-4, 1e-4), description="Added to the Hessian covariance diagonal: m^2, m^2, rad^2")
+    unobserved_variance: float = Field(1e4, gt=0, description="Variance reported for z (m^2), roll and pitch "
+                                       "(rad^2), which a 2D matcher does not observe")
+    write_map: bool = Field(True, description="At the end, write MAP_NAME.pgm/.yaml/.png into the run directory")
+    map_name: str = Field("map", pattern=r"^[A-Za-z0-9_.-]+$", description="Base name of the map files")
+    map_frame: FrameId = Field("map", description="Frame the poses are expressed in")
+    body_frame: FrameId = Field("base_link", description="Frame whose pose is reported")
+    laser_frame: str = Field("laser", description="Frame of the scans (T_body_laser from the transform "
+                                 "tree; identity if unknown)")
+    imu_frame: str = Field("imu", description="Frame of the IMU (T_body_imu from the tree; identity if "
+                               "unknown)")
