@@ -52,8 +52,6 @@ BUILTIN_PLUGINS: Mapping[str, str] = {
     "imu_deadreckoning": "fusionkit.plugins.imu_deadreckoning",
     "carmen": "fusionkit.plugins.carmen",
     "hector_lidar": "fusionkit.plugins.hector_lidar",
-    "carmen": "fusionkit.plugins.carmen",
-    "hector_lidar": "fusionkit.plugins.hector_lidar",
     "euroc": "fusionkit.plugins.euroc",
 }
 
