@@ -33,8 +33,12 @@ if [ ! -x .venv/bin/fusionkit ] || [ "$(cat "$STAMP" 2>/dev/null)" != "$WANT" ];
     CONTRIB=""
     for d in plugins_contrib/*/; do [ -f "$d/pyproject.toml" ] && CONTRIB="$CONTRIB -e $d"; done
     # shellcheck disable=SC2086
-    .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test]" $CONTRIB 2>&1 \
-        | grep -v "is ignored: it is neither a file nor a directory" >&2 || true
+    if ! .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[test]" $CONTRIB \
+            > .venv/setup.log 2>&1; then
+        grep -v "is ignored: it is neither a file nor a directory" .venv/setup.log | tail -n 30 >&2
+        echo "setup: pip install failed (full log: .venv/setup.log)" >&2
+        exit 1
+    fi
     .venv/bin/fusionkit --version >/dev/null
     echo "$WANT" > "$STAMP"
 fi
