@@ -1,0 +1,165 @@
+"""Where evaluation inputs come from: trajectory files, run directories, recordings with truth.
+
+* a trajectory file in any format :func:`fusionkit.io.trajectory.read_trajectory` reads;
+* a run directory of ``fusionkit run``: ``DIR/trajectory.tum`` is the estimate and ``DIR/truth.tum``
+  (written when the recording has truth) the reference;
+* a recording any installed reader recognises (``synthetic:walk``, a EuRoC folder, a bag): its
+  ground-truth pose stream, and its IMU stream for characterization.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fusionkit.core.node import RecordingReader
+from fusionkit.core.types import ImuSample, PoseEstimate
+from fusionkit.errors import InputError
+from fusionkit.io.trajectory import Trajectory, read_trajectory
+
+__all__ = [
+    "ImuData",
+    "load_covariance",
+    "load_estimate",
+    "load_reference",
+    "open_recording",
+    "recording_imu",
+    "recording_truth",
+]
+
+
+@dataclass(frozen=True)
+class ImuData:
+    """IMU samples as arrays: ``t_ns`` (N,), ``gyro_rad_s`` (N, 3), ``accel_m_s2`` (N, 3)."""
+
+    t_ns: NDArray[np.int64]
+    gyro_rad_s: NDArray[np.float64]
+    accel_m_s2: NDArray[np.float64]
+    frame_id: str = "imu"
+
+
+def _is_run_dir(path: Path) -> bool:
+    return path.is_dir() and (path / "trajectory.tum").is_file()
+
+
+def load_estimate(arg: str, fmt: str | None = None) -> tuple[Trajectory, str]:
+    """The estimate named by ``arg`` (a file or a run directory) and a name for reports."""
+    path = Path(arg)
+    if _is_run_dir(path):
+        return read_trajectory(path / "trajectory.tum", "tum"), str(path / "trajectory.tum")
+    if not path.exists():
+        raise InputError(f"{arg}: no such file or run directory")
+    return read_trajectory(path, fmt), str(path)
+
+
+def load_reference(arg: str, fmt: str | None = None) -> tuple[Trajectory, str]:
+    """The reference named by ``arg``: a trajectory file, a run directory with truth, or a recording."""
+    path = Path(arg)
+    if path.is_dir() and (path / "truth.tum").is_file():
+        return read_trajectory(path / "truth.tum", "tum"), str(path / "truth.tum")
+    if path.is_file():
+        return read_trajectory(path, fmt), str(path)
+    if _is_run_dir(path):
+        raise InputError(f"{arg}: run directory has no truth.tum (the recording had no ground truth); "
+                         "pass --ref FILE")
+    return recording_truth(arg), f"{arg} (truth)"
+
+
+def open_recording(source: str) -> RecordingReader:
+    """Open ``source`` with the first installed reader that recognises it."""
+    from fusionkit.core.config import PipelineConfig
+    from fusionkit.plugin import make_registry
+    from fusionkit.runner import open_reader
+
+    if not source.startswith("synthetic:") and not Path(source).exists():
+        raise InputError(f"{source}: no such file, directory or recording")
+    return open_reader(source, PipelineConfig(), make_registry())
+
+
+def _truth_stream(reader: RecordingReader, source: str) -> str:
+    names = [s.name for s in reader.streams().values() if s.is_truth and s.type_name == "pose"]
+    if not names:
+        have = ", ".join(f"{s.name} ({s.type_name})" for s in reader.streams().values()) or "none"
+        raise InputError(f"{source}: the recording has no ground-truth pose stream (streams: {have})")
+    return names[0]
+
+
+def recording_truth(source: str) -> Trajectory:
+    """The ground-truth trajectory of a recording."""
+    reader = open_recording(source)
+    try:
+        poses = [r for r in reader.iter_stream(_truth_stream(reader, source)) if isinstance(r, PoseEstimate)]
+    finally:
+        reader.close()
+    if not poses:
+        raise InputError(f"{source}: the ground-truth stream is empty")
+    return Trajectory.from_poses(poses)
+
+
+def recording_imu(source: str, stream: str | None = None) -> ImuData | None:
+    """The recording's IMU stream (``stream`` or the first of type imu), or None when it has none."""
+    reader = open_recording(source)
+    try:
+        imu = [s.name for s in reader.streams().values() if s.type_name == "imu" and not s.is_truth]
+        if stream is not None:
+            if stream not in reader.streams():
+                raise InputError(f"{source}: no stream {stream!r} (streams: {', '.join(reader.streams())})")
+            imu = [stream]
+        if not imu:
+            return None
+        it: Iterator[object] = reader.iter_stream(imu[0])
+        recs = [r for r in it if isinstance(r, ImuSample)]
+    finally:
+        reader.close()
+    if not recs:
+        return None
+    return ImuData(np.array([r.t_ns for r in recs], dtype=np.int64),
+                   np.array([r.gyro_rad_s for r in recs], dtype=float),
+                   np.array([r.accel_m_s2 for r in recs], dtype=float), recs[0].frame_id)
+
+
+def load_covariance(path: str | Path, est: Trajectory, tol_s: float = 1e-6) -> NDArray[np.float64]:
+    """Per-pose covariance of ``est`` from a csv: ``t_s`` then 9 (3x3 position) or 36 (6x6 x, y, z,
+    rx, ry, rz) numbers, row-major; ``#`` lines are comments.  Every pose of ``est`` needs a row."""
+    path = Path(path)
+    t: list[int] = []
+    rows: list[list[float]] = []
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            for lineno, row in enumerate(csv.reader(f), 1):
+                if not row or row[0].lstrip().startswith("#"):
+                    continue
+                if len(row) not in (10, 37):
+                    raise InputError(f"{path}:{lineno}: expected t_s and 9 or 36 covariance entries, "
+                                     f"got {len(row)} columns")
+                try:
+                    vals = [float(v) for v in row]
+                except ValueError:
+                    raise InputError(f"{path}:{lineno}: expected numbers, got {','.join(row)!r}") from None
+                if not all(math.isfinite(v) for v in vals):
+                    raise InputError(f"{path}:{lineno}: non-finite covariance entry")
+                t.append(round(vals[0] * 1e9))
+                rows.append(vals[1:])
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if not rows or len({len(r) for r in rows}) != 1:
+        raise InputError(f"{path}: expected rows of one size (9 or 36 entries), got {len(rows)} rows")
+    d = 3 if len(rows[0]) == 9 else 6
+    C = np.array(rows, dtype=float).reshape(-1, d, d)
+    tc = np.array(t, dtype=np.int64)
+    order = np.argsort(tc)
+    tc, C = tc[order], C[order]
+    k = np.clip(np.searchsorted(tc, est.t_ns), 0, len(tc) - 1)
+    k0 = np.clip(k - 1, 0, len(tc) - 1)
+    k = np.where(np.abs(tc[k0] - est.t_ns) < np.abs(tc[k] - est.t_ns), k0, k)
+    miss = np.abs(tc[k] - est.t_ns) > tol_s * 1e9
+    if miss.any():
+        j = int(np.argmax(miss))
+        raise InputError(f"{path}: no covariance row at t={est.t_ns[j] / 1e9:.9f} s (pose {j} of the estimate)")
+    return C[k]
