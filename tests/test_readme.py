@@ -38,8 +38,31 @@ def test_setup_script_is_valid_and_knows_both_jobs() -> None:
     assert ".venv" in text
 
 
-def test_setup_is_idempotent_and_quick_when_done() -> None:
-    # the set-up has already run (we are inside its venv): a second run must not reinstall
-    r = subprocess.run(["sh", str(REPO / "setup.sh"), "setup"], capture_output=True, text=True, timeout=60, cwd=REPO)
-    assert r.returncode == 0, r.stderr
-    assert "installing fusionkit" not in r.stderr
+def test_setup_installs_once_and_again_only_when_pyproject_changes(tmp_path: Path) -> None:
+    """Run the real setup.sh against a fake venv whose python logs every call it gets."""
+    import shutil
+
+    work = tmp_path / "repo"
+    (work / "plugins_contrib" / "p").mkdir(parents=True)
+    shutil.copy(REPO / "setup.sh", work / "setup.sh")
+    shutil.copy(REPO / "pyproject.toml", work / "pyproject.toml")
+    (work / "plugins_contrib" / "p" / "pyproject.toml").write_text("[project]\nname = 'p'\n")
+    bindir = work / ".venv" / "bin"
+    bindir.mkdir(parents=True)
+    log = tmp_path / "calls.log"
+    for name in ("python", "fusionkit"):
+        exe = bindir / name
+        exe.write_text(f"#!/bin/sh\necho {name} \"$@\" >> {log}\n")
+        exe.chmod(0o755)
+
+    def setup() -> list[str]:
+        log.write_text("")
+        r = subprocess.run(["sh", str(work / "setup.sh"), "setup"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        return [ln for ln in log.read_text().splitlines() if "-m pip install" in ln]
+
+    first = setup()
+    assert any("-e .[test]" in ln and "-e plugins_contrib/p/" in ln for ln in first), first
+    assert setup() == []  # done already: quick, nothing reinstalled
+    (work / "pyproject.toml").write_text((work / "pyproject.toml").read_text() + "\n# changed\n")
+    assert setup() != []
