@@ -53,6 +53,7 @@ BUILTIN_PLUGINS: Mapping[str, str] = {
     "carmen": "fusionkit.plugins.carmen",
     "hector_lidar": "fusionkit.plugins.hector_lidar",
     "euroc": "fusionkit.plugins.euroc",
+    "rosbag": "fusionkit.plugins.rosbag",
 }
 
 _DIST = "fusionkit"

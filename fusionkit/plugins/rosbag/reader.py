@@ -1,0 +1,289 @@
+"""ROS 1 ``.bag`` files and ROS 2 bags (a sqlite3 folder with ``metadata.yaml``, or an ``.mcap`` file).
+
+Read with rosbags' ``AnyReader``: ROS 1 bags and ROS 2 bags carry their own message definitions;
+where a ROS 2 bag has none, the definitions of the latest ROS 2 distribution are used.
+
+Streams (see :class:`~fusionkit.plugins.rosbag.config.RosbagConfig`): ``input.params.topics`` maps
+stream names to topics; without it every topic of a readable type is a stream named after its topic.
+Readable types (see :data:`~fusionkit.plugins.rosbag.convert.CONVERTERS`): sensor_msgs Imu, Image,
+CompressedImage, NavSatFix, LaserScan, MagneticField; nav_msgs/Odometry (a pose stream, plus a twist
+stream ``<name>.twist``); geometry_msgs PoseStamped, PoseWithCovarianceStamped, TransformStamped.
+``tf2_msgs/TFMessage``: ``/tf_static`` gives the static extrinsics (``frames()``); one transform on
+``/tf`` becomes a pose stream with ``input.params.tf_poses``.  Record times are header stamps
+(``time_source: header``) or the bag's receive times (``bag``).
+
+Bad input:
+
+* the bag cannot be opened, or breaks off while read (a truncated file): ``InputError`` naming the bag
+  (and the topic and message number where reading stopped);
+* a mapped topic that is not in the bag, or whose message type fusionkit does not read:
+  ``InputError`` naming the bag, the topic, and what it has / what is readable;
+* a message that cannot be deserialized: ``InputError`` naming bag, topic and message number;
+* a NaN/infinite value, a time older than the previous message of the stream, an image that cannot be
+  decoded: skipped with a warning and counted in ``skipped`` (``on_bad_record: skip``, the default), or
+  an ``InputError`` naming bag, topic and message number (``on_bad_record: error``).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from fusionkit.core.node import StreamInfo
+from fusionkit.core.types import PoseEstimate, Record
+from fusionkit.errors import InputError
+from fusionkit.io.recording import RecordGuard
+from fusionkit.plugins.rosbag.config import RosbagConfig
+from fusionkit.plugins.rosbag.convert import (
+    CONVERTERS,
+    EXTRA_STREAMS,
+    TF_TYPE,
+    BadMessageError,
+    ConvertContext,
+    Converter,
+    frame,
+    stamp_ns,
+    transform_matrix,
+)
+
+log = logging.getLogger(__name__)
+
+_BAG_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+@dataclass(frozen=True)
+class _Stream:
+    name: str
+    topic: str
+    msgtype: str
+    type_name: str
+    convert: Converter | None
+    count: int | None
+    tf_pair: tuple[str, str] | None = None
+
+
+def _bag_path(source: str) -> Path:
+    p = Path(source)
+    if p.suffix == ".db3" and p.is_file():
+        return p.parent  # a ROS 2 sqlite3 bag is its folder
+    return p
+
+
+class RosbagReader:
+    """Reader protocol implementation for ROS 1 and ROS 2 bags."""
+
+    reader_name: ClassVar[str] = "rosbag"
+    Config: ClassVar[type[RosbagConfig]] = RosbagConfig
+    priority: ClassVar[int] = 10
+
+    @classmethod
+    def probe(cls, source: str) -> bool:
+        p = Path(source)
+        if p.is_file():
+            return p.suffix.lower() in _BAG_SUFFIXES
+        return p.is_dir() and (p / "metadata.yaml").is_file()
+
+    def __init__(self, source: str, config: RosbagConfig) -> None:
+        self.source = source
+        self.path = _bag_path(source)
+        self.config = config
+        self.guard = RecordGuard(config.on_bad_record)
+        reader = self._open()
+        try:
+            self._topics: dict[str, tuple[str, int]] = {}
+            for c in reader.connections:
+                mt, n = self._topics.get(c.topic, (c.msgtype, 0))
+                self._topics[c.topic] = (mt, n + int(c.msgcount))
+            self._span = (int(reader.start_time), int(reader.end_time)) if reader.message_count else None
+            self.is_ros2 = bool(getattr(reader, "is2", False))
+        finally:
+            reader.close()
+        #: topic -> message type of the topics no stream can be read from
+        self.unsupported: dict[str, str] = {}
+        self._streams = self._build_streams()
+        for name in config.truth:
+            if name not in self._streams:
+                raise InputError(f"{self.path}: input.params.truth names {name!r}, which is not a stream "
+                                 f"(streams: {', '.join(self._streams) or 'none'})")
+        self._static = self._read_static()
+
+    # -- opening -----------------------------------------------------------------------------------
+
+    def _open(self) -> Any:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        if not self.path.exists():
+            raise InputError(f"{self.path}: no such bag")
+        try:
+            reader = AnyReader([self.path], default_typestore=get_typestore(Stores.LATEST))
+            reader.open()
+        except Exception as exc:  # rosbags raises several types (ReaderError, struct.error, ...)
+            raise InputError(f"{self.path}: cannot open as a ROS bag: {_one_line(exc)}") from None
+        return reader
+
+    def _resolve(self, topic: str) -> str | None:
+        if topic in self._topics:
+            return topic
+        alt = topic[1:] if topic.startswith("/") else "/" + topic
+        return alt if alt in self._topics else None
+
+    def _build_streams(self) -> dict[str, _Stream]:
+        c = self.config
+        out: dict[str, _Stream] = {}
+
+        def add(name: str, topic: str) -> None:
+            mt, n = self._topics[topic]
+            type_name, conv = CONVERTERS[mt]
+            out[name] = _Stream(name, topic, mt, type_name, conv, n)
+            if mt in EXTRA_STREAMS:
+                suffix, tname, conv2 = EXTRA_STREAMS[mt]
+                out[name + suffix] = _Stream(name + suffix, topic, mt, tname, conv2, n)
+
+        if c.topics:
+            for name, want in c.topics.items():
+                topic = self._resolve(want)
+                if topic is None:
+                    raise InputError(f"{self.path}: input.params.topics.{name}: no topic {want!r} in the bag "
+                                     f"(topics: {', '.join(sorted(self._topics)) or 'none'})")
+                mt = self._topics[topic][0]
+                if mt == TF_TYPE:
+                    raise InputError(f"{self.path}: input.params.topics.{name}: {topic!r} carries {mt}; "
+                                     "read one transform of it with input.params.tf_poses")
+                if mt not in CONVERTERS:
+                    raise InputError(f"{self.path}: input.params.topics.{name}: topic {topic!r} carries {mt}, "
+                                     f"a message type fusionkit does not read (readable: "
+                                     f"{', '.join(sorted(CONVERTERS))})")
+                add(name, topic)
+        else:
+            for topic, (mt, _) in sorted(self._topics.items()):
+                if mt in CONVERTERS:
+                    add(topic, topic)
+                elif mt != TF_TYPE:
+                    self.unsupported[topic] = mt
+            if self.unsupported:
+                log.warning("%s: topics of types fusionkit does not read are left out: %s", self.path,
+                            ", ".join(f"{t} ({m})" for t, m in sorted(self.unsupported.items())))
+        if c.tf_poses:
+            tf_topic = self._resolve("/tf")
+            if tf_topic is None:
+                raise InputError(f"{self.path}: input.params.tf_poses needs a /tf topic, and the bag has none")
+            for name, decl in c.tf_poses.items():
+                out[name] = _Stream(name, tf_topic, TF_TYPE, "pose", None, None,
+                                    (frame(decl.parent), frame(decl.child)))
+        return out
+
+    def _read_static(self) -> list[tuple[str, str, Any]]:
+        topic = self._resolve("/tf_static")
+        if topic is None:
+            return []
+        found: dict[tuple[str, str], Any] = {}
+        for k, (_, _, msg) in enumerate(self._messages(topic), 1):
+            for tf in msg.transforms:
+                try:
+                    found[(frame(tf.header.frame_id), frame(tf.child_frame_id))] = transform_matrix(tf.transform)
+                except BadMessageError as exc:
+                    self.guard.bad("/tf_static", "bad_message", f"{self.path}: {topic} message {k}", str(exc))
+        return [(p, c, T) for (p, c), T in found.items()]
+
+    # -- reading -----------------------------------------------------------------------------------
+
+    def _messages(self, topic: str) -> Iterator[tuple[int, int, Any]]:
+        """``(bag time ns, message number, deserialized message)`` of one topic, with errors named."""
+        reader = self._open()
+        try:
+            conns = [c for c in reader.connections if c.topic == topic]
+            it = reader.messages(connections=conns)
+            k = 0
+            while True:
+                try:
+                    conn, t_bag, raw = next(it)
+                except StopIteration:
+                    return
+                except Exception as exc:
+                    raise InputError(f"{self.path}: {topic}: reading stopped after message {k} "
+                                     f"(truncated or corrupt bag?): {_one_line(exc)}") from None
+                k += 1
+                try:
+                    msg = reader.deserialize(raw, conn.msgtype)
+                except Exception as exc:
+                    raise InputError(f"{self.path}: {topic} message {k}: cannot deserialize {conn.msgtype}: "
+                                     f"{_one_line(exc)}") from None
+                yield t_bag, k, msg
+        finally:
+            reader.close()
+
+    def _records(self, s: _Stream) -> Iterator[tuple[int, Record]]:
+        ctx = ConvertContext(s.name, self.config.body_frame, self.config.image_mode)
+        header_time = self.config.time_source == "header"
+        conv = s.convert
+        assert conv is not None
+        for t_bag, k, msg in self._messages(s.topic):
+            t_ns = stamp_ns(msg.header.stamp) if header_time else t_bag
+            try:
+                rec = conv(msg, t_ns, ctx)
+            except BadMessageError as exc:
+                self.guard.bad(s.name, "bad_message", f"{self.path}: {s.topic} message {k}", str(exc))
+                continue
+            yield k, rec
+
+    def _tf_records(self, s: _Stream) -> Iterator[tuple[int, Record]]:
+        assert s.tf_pair is not None
+        parent, child = s.tf_pair
+        header_time = self.config.time_source == "header"
+        for t_bag, k, msg in self._messages(s.topic):
+            for tf in msg.transforms:
+                if frame(tf.header.frame_id) != parent or frame(tf.child_frame_id) != child:
+                    continue
+                tr, rot = tf.transform.translation, tf.transform.rotation
+                t_ns = stamp_ns(tf.header.stamp) if header_time else t_bag
+                yield k, PoseEstimate(t_ns, np.array([tr.x, tr.y, tr.z]), np.array([rot.x, rot.y, rot.z, rot.w]),
+                                      parent, child)
+
+    # -- protocol ----------------------------------------------------------------------------------
+
+    def streams(self) -> Mapping[str, StreamInfo]:
+        truth = set(self.config.truth)
+        return {
+            n: StreamInfo(n, s.type_name, s.count, None, is_truth=n in truth,
+                          description=f"{s.topic} ({s.msgtype})" if s.tf_pair is None
+                          else f"{s.topic}: {s.tf_pair[0]} -> {s.tf_pair[1]}")
+            for n, s in self._streams.items()
+        }
+
+    def iter_stream(self, name: str) -> Iterator[Record]:
+        s = self._streams.get(name)
+        if s is None:
+            raise InputError(f"{self.path}: no stream {name!r} (streams: {', '.join(self._streams) or 'none'})")
+        items = self._tf_records(s) if s.tf_pair is not None else self._records(s)
+        topic = s.topic
+        return self.guard.filter(name, items, lambda k: f"{self.path}: {topic} message {k}")
+
+    def frames(self) -> list[tuple[str, str, Any]]:
+        return list(self._static)
+
+    def span_ns(self) -> tuple[int, int] | None:
+        return self._span
+
+    def close(self) -> None:
+        pass  # every iteration opens and closes its own rosbags reader
+
+    @property
+    def skipped(self) -> dict[str, dict[str, int]]:
+        """Records skipped so far, per stream and reason."""
+        return self.guard.skipped
+
+    @property
+    def topics(self) -> dict[str, tuple[str, int]]:
+        """Every topic of the bag: message type and count."""
+        return dict(self._topics)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
