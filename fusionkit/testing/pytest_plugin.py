@@ -1,5 +1,6 @@
 """pytest fixtures for fusionkit and its plugin authors (auto-loaded through the ``pytest11`` entry point).
 
+* ``fk_plugin_manager``: a fresh plugin manager with every installed plugin loaded.
 * ``fk_registry``: the registry of every installed plugin.
 * ``fk_pipeline``: build a validated graph from YAML text: ``fk_pipeline(yaml_text) -> Graph``.
 * ``shared_data``: ``shared_data("euroc_v101_micro") -> Path`` under ``../shared/data`` (or
@@ -13,6 +14,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import pluggy
 import pytest
 import yaml
 
@@ -32,6 +34,11 @@ def shared_data_root() -> Path:
         if cand.is_dir():
             return cand
     return Path.cwd().parent / "shared" / "data"
+
+
+@pytest.fixture
+def fk_plugin_manager() -> pluggy.PluginManager:
+    return make_plugin_manager()
 
 
 @pytest.fixture(scope="session")
