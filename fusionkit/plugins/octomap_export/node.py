@@ -1,0 +1,156 @@
+"""The ``octomap_export`` node: scans and poses in, map files out at the end of the run."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import ClassVar
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from fusionkit.core.frames import se3
+from fusionkit.core.node import NodeContext
+from fusionkit.core.types import GpsFix, LaserScan, PoseEstimate, Record
+from fusionkit.errors import GraphError
+from fusionkit.maps.builder import OctoMapBuilder, scan_points
+from fusionkit.maps.datum import EnuDatum, write_datum
+from fusionkit.maps.octomap_io import OccupancyParams, occupied_centers, write_octree
+from fusionkit.maps.pointcloud import write_point_cloud
+from fusionkit.plugins.octomap_export.config import OctoMapExportConfig
+
+_EARTH_R_M = 6378137.0
+
+
+class OctoMapExport:
+    """Builds the OcTree as scans arrive (each placed by the poses around it); writes files on close."""
+
+    plugin_name: ClassVar[str] = "octomap_export"
+    kind: ClassVar[str] = "sink"
+    Config: ClassVar[type[OctoMapExportConfig]] = OctoMapExportConfig
+    inputs: ClassVar[dict[str, str]] = {"pose": "pose", "laser": "laser", "gps": "gps"}
+    optional_inputs: ClassVar[tuple[str, ...]] = ("laser", "gps")
+    outputs: ClassVar[dict[str, str]] = {}
+
+    def __init__(self, name: str, config: OctoMapExportConfig, ctx: NodeContext) -> None:
+        self.c = config
+        self.ctx = ctx
+        self.builder = OctoMapBuilder(
+            OccupancyParams(config.resolution_m, config.prob_hit, config.prob_miss, config.clamping_min,
+                            config.clamping_max, config.occupancy_threshold),
+            max_range_m=config.max_range_m)
+        self._prev: PoseEstimate | None = None
+        self._older: PoseEstimate | None = None
+        self._pending: deque[LaserScan] = deque()
+        self._n_scans = 0
+        self._datum: EnuDatum | None = None
+        if config.datum is not None:
+            d = config.datum
+            self._datum = EnuDatum(d.latitude_deg, d.longitude_deg, d.altitude_m, d.heading_deg, config.world_frame)
+        self._warned: set[str] = set()
+        self.written: list[str] = []
+
+    def _warn(self, key: str, msg: str, *args: object) -> None:
+        self.ctx.count(key)
+        if key not in self._warned:
+            self._warned.add(key)
+            self.ctx.log.warning(msg, *args)
+
+    def process(self, port: str, record: Record) -> None:
+        if port == "pose" and isinstance(record, PoseEstimate):
+            self._pose(record)
+        elif port == "laser" and isinstance(record, LaserScan):
+            self._n_scans += 1
+            if (self._n_scans - 1) % self.c.scan_decimation == 0:
+                self._pending.append(record)
+                self._flush()
+        elif port == "gps" and isinstance(record, GpsFix):
+            self._gps(record)
+        else:
+            self._warn("records_ignored", "%s: ignoring a %s record on port %r", self.ctx.name,
+                       type(record).__name__, port)
+
+    def _pose(self, pose: PoseEstimate) -> None:
+        if pose.frame_id != self.c.world_frame:
+            self._warn("poses_other_frame", "%s: poses in frame %r, not %r: skipped", self.ctx.name, pose.frame_id,
+                       self.c.world_frame)
+            return
+        if self._prev is not None and pose.t_ns < self._prev.t_ns:
+            self.ctx.count("poses_out_of_order")
+            return
+        self._older, self._prev = self._prev, pose
+        self._flush()
+
+    def _flush(self) -> None:
+        """Insert every pending scan that lies between the last two poses."""
+        newer, older = self._prev, self._older
+        if newer is None:
+            return
+        while self._pending and self._pending[0].t_ns <= newer.t_ns:
+            scan = self._pending.popleft()
+            if older is None or scan.t_ns < older.t_ns:
+                if scan.t_ns == newer.t_ns:
+                    self._insert(scan, newer.matrix(), newer.child_frame_id)
+                else:
+                    self.ctx.count("scans_without_pose")
+                continue
+            if (newer.t_ns - older.t_ns) / 1e9 > self.c.max_pose_gap_s:
+                self.ctx.count("scans_in_pose_gap")
+                continue
+            self._insert(scan, _interpolate(older, newer, scan.t_ns), newer.child_frame_id)
+
+    def _insert(self, scan: LaserScan, T_world_body: np.ndarray, body: str) -> None:
+        try:
+            T_body_laser = self.ctx.tree.lookup(body, scan.frame_id)
+        except GraphError:
+            self._warn("scans_unknown_frame", "%s: no transform from %r to the scan frame %r; scans skipped",
+                       self.ctx.name, body, scan.frame_id)
+            return
+        T = T_world_body @ T_body_laser
+        pts = scan_points(scan, max_range_m=self.c.max_range_m)
+        n = self.builder.insert_rays(pts @ T[:3, :3].T + T[:3, 3], T[:3, 3])
+        self.ctx.count("scans_inserted")
+        self.ctx.count("rays_inserted", n)
+
+    def _gps(self, fix: GpsFix) -> None:
+        if self._datum is not None or not self.c.datum_from_gps or fix.status < 0:
+            return
+        p = self._prev.p_m if self._prev is not None and abs(self._prev.t_ns - fix.t_ns) < 5e8 else None
+        if p is None:
+            self.ctx.count("gps_without_pose")
+            return
+        # the origin is the fix less the wearer's offset from it, on a local sphere (fine within km)
+        lat = fix.latitude_deg - math.degrees(p[1] / _EARTH_R_M)
+        lon = fix.longitude_deg - math.degrees(p[0] / (_EARTH_R_M * math.cos(math.radians(fix.latitude_deg))))
+        self._datum = EnuDatum(lat, lon, fix.altitude_m - float(p[2]), 90.0, self.c.world_frame)
+
+    def close(self) -> None:
+        if self._pending and self._prev is not None:
+            self.ctx.count("scans_without_pose", len(self._pending))
+        self._pending.clear()
+        out = self.ctx.output_dir
+        if out is None:
+            self.ctx.log.info("%s: in-memory run, no map files written", self.ctx.name)
+            return
+        tree = self.builder.tree()
+        base = out / self.c.map_name
+        if self.c.write_bt:
+            self.written.append(str(write_octree(tree, base.with_suffix(".bt"))))
+            if self._datum is not None:
+                self.written.append(str(write_datum(base.with_suffix(".bt"), self._datum)))
+        if self.c.write_ot:
+            self.written.append(str(write_octree(tree, base.with_suffix(".ot"))))
+        pts = occupied_centers(tree)
+        for fmt in self.c.point_cloud:
+            self.written.append(str(write_point_cloud(base.with_suffix(f".{fmt}"), pts)))
+        self.ctx.counters["occupied_leaves"] = len(pts)
+
+
+def _interpolate(a: PoseEstimate, b: PoseEstimate, t_ns: int) -> np.ndarray:
+    """``T_world_body`` at ``t_ns`` between two poses (linear position, slerp rotation)."""
+    if b.t_ns == a.t_ns:
+        return b.matrix()
+    s = (t_ns - a.t_ns) / (b.t_ns - a.t_ns)
+    p = (1 - s) * a.p_m + s * b.p_m
+    R = Slerp([0.0, 1.0], Rotation.from_quat(np.stack([a.quat_xyzw, b.quat_xyzw])))([s]).as_matrix()[0]
+    return se3(R, p)
