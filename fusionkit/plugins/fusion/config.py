@@ -1,0 +1,130 @@
+"""Schema of ``fusion_ekf``: estimator settings, IMU noise, and one entry per measurement port."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from fusionkit.core.config import FrameId, StrictModel
+
+Dim = Literal["x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz"]
+
+_PORT_OF_MODEL = {"pose": "pose", "visual_pose": "pose", "position": "pose", "gps": "gps", "velocity": "twist"}
+_DIMS_OF_MODEL: dict[str, set[str]] = {
+    "pose": {"x", "y", "z", "roll", "pitch", "yaw"},
+    "visual_pose": {"x", "y", "z", "roll", "pitch", "yaw"},
+    "position": {"x", "y", "z"},
+    "gps": {"x", "y", "z"},
+    "velocity": {"vx", "vy", "vz"},
+}
+
+
+class SourceConfig(StrictModel):
+    """How one measurement port is fused."""
+
+    model: Literal["pose", "visual_pose", "position", "gps", "velocity"] = Field(
+        description="pose: a pose of the sensor in the world (motion capture, LIDAR); visual_pose: a tracker's "
+                    "pose in its own map frame, in visual units (scaled by the scale state, each map frame_id "
+                    "tied to the world by its own state block); position: the position part of pose records "
+                    "(world/ENU, m); gps: GpsFix records turned into ENU metres around the first fix; velocity: "
+                    "twist records (linear part, m/s)")
+    measures: list[Dim] = Field(description="Dimensions fused, by name: x y z roll pitch yaw (poses), x y z "
+                                            "(positions), vx vy vz (velocities)")
+    sensor_frame: str | None = Field(None, description="Frame of the sensor, looked up in the pipeline's frames "
+                                                       "relative to imu_frame; None: the sensor is at the IMU")
+    position_std_m: float = Field(0.05, gt=0, description="Position noise, one sigma, m (visual poses: "
+                                                          "visual units)")
+    rotation_std_rad: float = Field(0.01, gt=0, description="Orientation noise, one sigma, rad")
+    velocity_std_m_s: float = Field(0.05, gt=0, description="Velocity noise, one sigma, m/s")
+    use_record_covariance: bool = Field(False, description="Use the record's own covariance when it has one "
+                                                           "instead of the *_std values")
+    velocity_frame: Literal["world", "body"] = Field("body", description="velocity model: whether twists are "
+                                                                         "in the world or in the sensor frame")
+    gate_probability: float = Field(0.999, gt=0, le=1, description="Mahalanobis gate: reject an innovation "
+                                    "beyond this chi-square quantile (1: no gating); rejections are counted")
+    timeout_s: float = Field(1.0, gt=0, description="No data for this long, s: warn, count and predict only "
+                                                    "until it returns")
+
+    @model_validator(mode="after")
+    def _dims_fit(self) -> SourceConfig:
+        bad = [d for d in self.measures if d not in _DIMS_OF_MODEL[self.model]]
+        if bad or not self.measures:
+            raise ValueError(f"model {self.model!r} measures {sorted(_DIMS_OF_MODEL[self.model])}, "
+                             f"got {list(self.measures)}")
+        if len(set(self.measures)) != len(self.measures):
+            raise ValueError(f"measures lists a dimension twice: {list(self.measures)}")
+        return self
+
+
+class InitConfig(StrictModel):
+    mode: Literal["static", "gps_track"] = Field("static", description="static: stand still for static_samples "
+                                                 "IMU samples (tilt from gravity, gyro bias from the mean rate, "
+                                                 "yaw 0); gps_track: take position, velocity and heading from "
+                                                 "the first two fixes of a gps/position source (moving vehicles)")
+    static_samples: int = Field(200, ge=1, description="IMU samples averaged for the static start")
+    position_std_m: float = Field(0.01, gt=0, description="Initial position sigma, m")
+    velocity_std_m_s: float = Field(0.01, gt=0, description="Initial velocity sigma, m/s")
+    tilt_std_rad: float = Field(0.02, gt=0, description="Initial roll/pitch sigma, rad")
+    yaw_std_rad: float = Field(0.01, gt=0, description="Initial yaw sigma, rad (static: the world's yaw is "
+                                                       "defined by the start, keep it small)")
+    accel_bias_std_m_s2: float = Field(0.1, gt=0, description="Initial accelerometer-bias sigma, m/s^2")
+    gyro_bias_std_rad_s: float = Field(0.005, gt=0, description="Initial gyro-bias sigma, rad/s")
+    scale: float = Field(1.0, gt=0, description="Initial visual scale, visual units per metre")
+    scale_std: float = Field(0.5, gt=0, description="Initial visual-scale sigma, visual units per metre")
+    visual_still_window_s: float = Field(0.5, gt=0, description="Visual maps: if the tracker moved less than "
+                                         "3 position sigmas over this window, s, the body is taken as still "
+                                         "(a zero-velocity update, whatever the scale)")
+    gps_source: str | None = Field(None, description="gps_track: the source (input port) whose fixes start it")
+    min_track_m: float = Field(2.0, gt=0, description="gps_track: distance between the two fixes, m")
+
+
+class ZuptConfig(StrictModel):
+    enabled: bool = Field(True, description="Zero-velocity updates while the IMU says the body is still")
+    window: int = Field(40, ge=2, description="IMU samples in the stillness detector's window")
+    accel_std_m_s2: float = Field(0.05, gt=0, description="Still if the accel-norm std over the window is below, "
+                                                          "m/s^2")
+    gyro_rad_s: float = Field(0.02, gt=0, description="Still if the mean gyro norm over the window is below, rad/s")
+    velocity_std_m_s: float = Field(0.01, gt=0, description="Noise of the zero-velocity measurement, m/s")
+    every: int = Field(10, ge=1, description="Apply one zero-velocity update every this many still samples")
+
+
+class FusionConfig(StrictModel):
+    """Settings of the ``fusion_ekf`` estimator (calibration comes from the pipeline's frames)."""
+
+    filter: Literal["ekf", "ukf"] = Field("ekf", description="ekf: error-state EKF (Joseph update); ukf: "
+                                                             "error-state UKF on filterpy's sigma points")
+    gravity_m_s2: float = Field(9.81, gt=0, description="Local gravity magnitude, m/s^2")
+    accel_noise_density: float = Field(2.0e-3, gt=0, description="Accelerometer white noise, m/s^2/sqrt(Hz)")
+    gyro_noise_density: float = Field(1.7e-4, gt=0, description="Gyro white noise, rad/s/sqrt(Hz)")
+    accel_random_walk: float = Field(3.0e-3, gt=0, description="Accelerometer bias random walk, m/s^3/sqrt(Hz)")
+    gyro_random_walk: float = Field(1.9e-5, gt=0, description="Gyro bias random walk, rad/s^2/sqrt(Hz)")
+    scale_random_walk: float = Field(1e-4, ge=0, description="Visual-scale drift, (visual units per metre)/sqrt(s)")
+    max_visual_maps: int = Field(2, ge=0, le=16, description="Visual map frames the state holds (a tracker's "
+                                                             "new map after a loss takes the next one)")
+    init: InitConfig = Field(default_factory=InitConfig, description="How the filter starts")  # type: ignore[arg-type]
+    zupt: ZuptConfig = Field(default_factory=ZuptConfig, description="Zero-velocity updates")  # type: ignore[arg-type]
+    sources: dict[str, SourceConfig] = Field(default_factory=dict, description="Input port (pose_*, gps_*, "
+                                             "twist_*) -> how it is fused")
+    max_lag_s: float = Field(0.5, ge=0, description="Measurements up to this much older than the newest IMU "
+                                                    "sample are applied at their own time (buffer and replay), s")
+    output_decimation: int = Field(10, ge=1, description="Emit odom and map poses every this many IMU samples")
+    imu_frame: FrameId = Field("imu", description="Frame of the IMU (the state's body)")
+    map_frame: FrameId = Field("map", description="Frame of the map output (takes GPS and absolute poses; "
+                                                  "may jump)")
+    odom_frame: FrameId = Field("odom", description="Frame of the odom output (continuous, never jumps)")
+    body_frame: FrameId = Field("base_link", description="child_frame_id of the outputs (the IMU's pose)")
+
+    @model_validator(mode="after")
+    def _ports_fit(self) -> FusionConfig:
+        for port, src in self.sources.items():
+            prefix = _PORT_OF_MODEL[src.model]
+            if not port.startswith(prefix):
+                raise ValueError(f"source {port!r}: model {src.model!r} reads {prefix!r} records, so its port "
+                                 f"name must start with {prefix!r}")
+        if self.init.mode == "gps_track":
+            g = self.init.gps_source
+            if g is None or g not in self.sources or self.sources[g].model not in ("gps", "position"):
+                raise ValueError("init.mode 'gps_track' needs init.gps_source naming a gps or position source, "
+                                 f"got {g!r}")
+        return self

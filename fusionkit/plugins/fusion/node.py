@@ -1,0 +1,404 @@
+"""The ``fusion_ekf`` estimator node: IMU in, measurements on named ports, odom and map poses out."""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from fusionkit.core.filters import Filter, chi2_gate
+from fusionkit.core.filters.base import initialize_block
+from fusionkit.core.filters.inertial import ImuNoise, exp_so3_fast
+from fusionkit.core.filters.measurements import PoseMeasurement, PositionMeasurement, VelocityMeasurement
+from fusionkit.core.node import NodeContext
+from fusionkit.core.state import State, imu_state_layout
+from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, Record, TwistEstimate
+from fusionkit.errors import ConfigError, FusionkitError
+from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
+from fusionkit.plugins.fusion.engine import FusionEngine, Measurement
+from fusionkit.plugins.fusion.geodesy import EnuOrigin
+
+F = NDArray[np.float64]
+
+_ROT = ("roll", "pitch", "yaw")
+
+
+def tilt_from_gravity(f_mean: F) -> F:
+    """``R_world_imu`` with zero yaw whose z axis is the measured up direction (specific force at rest)."""
+    up = f_mean / np.linalg.norm(f_mean)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(up, z)
+    s = float(np.linalg.norm(axis))
+    if s < 1e-12:
+        return np.eye(3) if up[2] > 0 else np.diag([1.0, -1.0, -1.0])
+    return exp_so3_fast(axis / s * np.arctan2(s, float(up @ z)))
+
+
+def _yaw_only(R: F, yaw: float) -> F:
+    """``R`` with its yaw (ZYX) replaced."""
+    _, pitch, roll = Rotation.from_matrix(R).as_euler("ZYX")
+    return np.asarray(Rotation.from_euler("ZYX", [yaw, pitch, roll]).as_matrix())
+
+
+class _Stillness:
+    def __init__(self, window: int, accel_std: float, gyro_mean: float) -> None:
+        self.acc: deque[float] = deque(maxlen=window)
+        self.gyr: deque[float] = deque(maxlen=window)
+        self.accel_std, self.gyro_mean = accel_std, gyro_mean
+
+    def update(self, w: F, f: F) -> bool:
+        self.acc.append(float(np.linalg.norm(f)))
+        self.gyr.append(float(np.linalg.norm(w)))
+        if len(self.acc) < (self.acc.maxlen or 0):
+            return False
+        return float(np.std(self.acc)) < self.accel_std and float(np.mean(self.gyr)) < self.gyro_mean
+
+
+@dataclass
+class _VisualMap:
+    """A tracker map tied to the world: its state block, its origin (first position, visual units) and
+    recent positions for the stillness check."""
+
+    block: str
+    origin: F
+    window: deque[tuple[int, F]]
+
+
+class FusionEkf:
+    """Error-state EKF/UKF over position, velocity, orientation, IMU biases, visual scale and map frames.
+
+    Inputs: ``imu`` and any number of measurement ports named ``pose*`` / ``gps*`` / ``twist*``, each
+    described under ``sources`` (model, fused dimensions by name, noise, gate, timeout).  Outputs:
+    ``odom`` (continuous) and ``map`` (takes every update), both with a 6x6 covariance.
+    """
+
+    plugin_name: ClassVar[str] = "fusion_ekf"
+    kind: ClassVar[str] = "estimator"
+    Config: ClassVar[type[FusionConfig]] = FusionConfig
+    inputs: ClassVar[dict[str, str]] = {"imu": "imu", "pose*": "pose", "gps*": "gps", "twist*": "twist"}
+    outputs: ClassVar[dict[str, str]] = {"odom": "pose", "map": "pose"}
+
+    def __init__(self, name: str, config: FusionConfig, ctx: NodeContext) -> None:
+        self.name = name
+        self.c = config
+        self.ctx = ctx
+        self.layout = imu_state_layout(config.max_visual_maps)
+        self.noise = ImuNoise(config.accel_noise_density, config.gyro_noise_density, config.accel_random_walk,
+                              config.gyro_random_walk, config.scale_random_walk)
+        self.T_imu_sensor: dict[str, F] = {}
+        for port, src in config.sources.items():
+            self.T_imu_sensor[port] = self._extrinsic(port, src)
+        self.models = {port: self._model(port, src) for port, src in config.sources.items()}
+        self.gates = {port: (None if src.gate_probability >= 1 else chi2_gate(self.models[port].dim,
+                                                                                 src.gate_probability))
+                      for port, src in config.sources.items()}
+        self.engine: FusionEngine | None = None
+        self._static: list[tuple[F, F]] = []
+        self._recent_f: deque[F] = deque(maxlen=50)
+        self._track: list[tuple[int, F]] = []
+        self._enu: EnuOrigin | None = None
+        self._vmaps: dict[str, _VisualMap] = {}
+        self._last_seen: dict[str, int] = {}
+        self._timed_out: set[str] = set()
+        self._warned: set[str] = set()
+        self._n_imu = 0
+        self._still = _Stillness(config.zupt.window, config.zupt.accel_std_m_s2, config.zupt.gyro_rad_s)
+        self._still_count = 0
+        self._zupt_model = VelocityMeasurement(self.layout, frame="world")
+
+    # -- setup --------------------------------------------------------------------------------------
+    def _extrinsic(self, port: str, src: SourceConfig) -> F:
+        if src.sensor_frame is None:
+            return np.eye(4)
+        try:
+            T = np.asarray(self.ctx.tree.lookup(self.c.imu_frame, src.sensor_frame))
+        except FusionkitError as exc:
+            raise ConfigError(f"node {self.name!r}: sources.{port}.sensor_frame: {exc}") from None
+        R = T[:3, :3]
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise ConfigError(f"node {self.name!r}: sources.{port}.sensor_frame: T_{self.c.imu_frame}_"
+                              f"{src.sensor_frame} is not a rigid transform (its rotation is not a rotation)")
+        return T
+
+    def _model(self, port: str, src: SourceConfig) -> Any:
+        T = self.T_imu_sensor[port]
+        if src.model in ("pose", "visual_pose"):
+            # map block chosen per record (frame_id) for visual poses; this one serves dims and gating
+            return PoseMeasurement(self.layout, src.measures, T,
+                                   map_block="vmap0" if src.model == "visual_pose" and self.c.max_visual_maps
+                                   else None, scaled=src.model == "visual_pose" and self.c.max_visual_maps > 0)
+        if src.model in ("position", "gps"):
+            return PositionMeasurement(self.layout, src.measures, T[:3, 3])
+        return VelocityMeasurement(self.layout, [m for m in src.measures], frame=src.velocity_frame)
+
+    def _warn_once(self, key: str, msg: str, *args: Any) -> None:
+        if key not in self._warned:
+            self._warned.add(key)
+            self.ctx.log.warning(msg, *args)
+
+    # -- initialisation -----------------------------------------------------------------------------
+    def _P0(self) -> F:
+        ic = self.c.init
+        lay = self.layout
+        P = np.zeros((lay.size, lay.size))
+
+        def put(name: str, var: list[float]) -> None:
+            sl = lay.slice(name)
+            P[sl, sl] = np.diag(var)
+
+        put("p", [ic.position_std_m**2] * 3)
+        put("v", [ic.velocity_std_m_s**2] * 3)
+        put("R", [ic.tilt_std_rad**2] * 2 + [ic.yaw_std_rad**2])
+        put("ba", [ic.accel_bias_std_m_s2**2] * 3)
+        put("bg", [ic.gyro_bias_std_rad_s**2] * 3)
+        put("scale", [ic.scale_std**2])
+        for i in range(self.c.max_visual_maps):
+            put(f"vmap{i}", [1.0] * 6)  # replaced when the map's first pose arrives
+        return P
+
+    def _start(self, t_ns: int, x0: State) -> None:
+        x0["scale"] = [self.c.init.scale]
+        self.engine = FusionEngine(self.c.filter, x0, self._P0(), self.noise, self.c.gravity_m_s2,
+                                   int(self.c.max_lag_s * 1e9), t0_ns=t_ns)
+        for port in self.c.sources:
+            self._last_seen[port] = t_ns
+        self.ctx.log.info("started at t_ns=%d (%s)", t_ns, self.c.init.mode)
+
+    def _static_init(self, rec: ImuSample) -> None:
+        self._static.append((rec.gyro_rad_s, rec.accel_m_s2))
+        if len(self._static) < self.c.init.static_samples:
+            return
+        w = np.mean([s[0] for s in self._static], axis=0)
+        f = np.mean([s[1] for s in self._static], axis=0)
+        x0 = State(self.layout, {"R": tilt_from_gravity(f), "bg": w})
+        self._static.clear()
+        self._start(rec.t_ns, x0)
+
+    def _track_init(self, t_ns: int, p: F) -> None:
+        self._track.append((t_ns, p))
+        t1, p1 = self._track[0]
+        if np.linalg.norm(p - p1) < self.c.init.min_track_m or not self._recent_f:
+            return
+        v = (p - p1) / ((t_ns - t1) * 1e-9)
+        f = np.mean(np.array(self._recent_f), axis=0)
+        R = _yaw_only(tilt_from_gravity(f), float(np.arctan2(v[1], v[0])))
+        self._start(t_ns, State(self.layout, {"p": p, "v": v, "R": R}))
+        self._track.clear()
+
+    # -- records ------------------------------------------------------------------------------------
+    def process(self, port: str, record: Record) -> None:
+        if port == "imu":
+            if isinstance(record, ImuSample):
+                self._imu(record)
+            return
+        src = self.c.sources.get(port)
+        if src is None:
+            self.ctx.count(f"{port}_unconfigured")
+            self._warn_once(port, "port %r has no entry under sources; its records are ignored", port)
+            return
+        if self.engine is not None:
+            if port in self._timed_out:
+                self._timed_out.discard(port)
+                self.ctx.log.info("source %r is back at t_ns=%d", port, record.t_ns)
+            self._last_seen[port] = max(record.t_ns, self._last_seen.get(port, record.t_ns))
+        if self.engine is None:
+            if self.c.init.mode == "gps_track" and port == self.c.init.gps_source:
+                meas = self._measurement(port, src, record)
+                if meas is not None and meas[1].model.dim == 3:
+                    self._track_init(meas[0], np.asarray(meas[1].z, dtype=float))
+            else:
+                self.ctx.count("measurements_before_start")
+            return
+        meas = self._measurement(port, src, record)
+        if meas is None:
+            return
+        t_ns, m = meas
+        result = self.engine.measure(t_ns, m)
+        self.ctx.count(f"{port}_{result}")
+        if result == "too_old":
+            self._warn_once(f"{port}:old", "source %r: measurement older than max_lag_s dropped", port)
+
+    def _imu(self, rec: ImuSample) -> None:
+        self._recent_f.append(rec.accel_m_s2)
+        if self.engine is None:
+            if self.c.init.mode == "static":
+                self._static_init(rec)
+            return
+        eng = self.engine
+        if eng.imu(rec.t_ns, rec.gyro_rad_s, rec.accel_m_s2) == "too_old":
+            self.ctx.count("imu_too_old")
+            return
+        if self.c.zupt.enabled:
+            bg, ba = eng.flt.x["bg"], eng.flt.x["ba"]
+            if self._still.update(rec.gyro_rad_s - bg, rec.accel_m_s2 - ba):
+                self._still_count += 1
+                if self._still_count % self.c.zupt.every == 0:
+                    Rz = np.eye(3) * self.c.zupt.velocity_std_m_s**2
+                    eng.measure(rec.t_ns, Measurement("zupt", self._zupt_model, np.zeros(3), Rz, None))
+                    self.ctx.count("zupt_updates")
+            else:
+                self._still_count = 0
+        self._n_imu += 1
+        if self._n_imu % self.c.output_decimation == 0:
+            self._check_timeouts(rec.t_ns)
+            self._emit(rec.t_ns)
+
+    def _noise(self, src: SourceConfig, model: Any, cov: F | None, kind: str) -> F:
+        if kind == "pose":
+            pm: PoseMeasurement = model
+            var = [src.position_std_m**2] * len(pm.pos_axes) + [src.rotation_std_rad**2] * (pm.dim - len(pm.pos_axes))
+            R = np.diag(var)
+            if src.use_record_covariance and cov is not None and np.asarray(cov).shape == (6, 6):
+                rows = list(pm.pos_axes) + ([3, 4, 5] if pm.full_rotation else
+                                            [3 + _ROT.index(m) for m in pm.measures if m in _ROT])
+                R = np.asarray(cov, dtype=float)[np.ix_(rows, rows)]
+            return R
+        axes = model.axes
+        std = src.velocity_std_m_s if kind == "velocity" else src.position_std_m
+        if src.use_record_covariance and cov is not None and np.asarray(cov).shape[0] >= 3:
+            return np.asarray(cov, dtype=float)[np.ix_(axes, axes)]
+        return np.eye(len(axes)) * std**2
+
+    def _measurement(self, port: str, src: SourceConfig, rec: Record) -> tuple[int, Measurement] | None:
+        gate = self.gates[port]
+        if src.model in ("pose", "visual_pose", "position"):
+            if not isinstance(rec, PoseEstimate):
+                self.ctx.count(f"{port}_wrong_type")
+                return None
+            if src.model == "position":
+                model = self.models[port]
+                z = np.asarray(rec.p_m, dtype=float)[model.axes]
+                cov = None if rec.covariance is None else np.asarray(rec.covariance)[:3, :3]
+                return rec.t_ns, Measurement(port, model, z, self._noise(src, model, cov, "position"), gate)
+            R_meas = Rotation.from_quat(rec.quat_xyzw).as_matrix()
+            z_pose = (np.asarray(rec.p_m, dtype=float), R_meas)
+            if src.model == "pose" or self.c.max_visual_maps == 0:
+                model = self.models[port]
+                return rec.t_ns, Measurement(port, model, z_pose, self._noise(src, model, rec.covariance, "pose"),
+                                             gate)
+            return self._visual(port, src, rec, z_pose, gate)
+        if src.model == "gps":
+            if not isinstance(rec, GpsFix):
+                self.ctx.count(f"{port}_wrong_type")
+                return None
+            if rec.status < 0:
+                self.ctx.count(f"{port}_no_fix")
+                return None
+            if self._enu is None:
+                self._enu = EnuOrigin(rec.latitude_deg, rec.longitude_deg, rec.altitude_m)
+            model = self.models[port]
+            z = self._enu.enu(rec.latitude_deg, rec.longitude_deg, rec.altitude_m)[model.axes]
+            return rec.t_ns, Measurement(port, model, z, self._noise(src, model, rec.covariance_enu_m2, "gps"), gate)
+        if not isinstance(rec, TwistEstimate):
+            self.ctx.count(f"{port}_wrong_type")
+            return None
+        model = self.models[port]
+        v = self.T_imu_sensor[port][:3, :3] @ np.asarray(rec.linear_m_s, dtype=float)
+        return rec.t_ns, Measurement(port, model, v[model.axes], self._noise(src, model, rec.covariance, "velocity"),
+                                     gate)
+
+    def _visual(self, port: str, src: SourceConfig, rec: PoseEstimate, z: tuple[F, F],
+                gate: float | None) -> tuple[int, Measurement] | None:
+        """A tracker pose in its map: the map's first pose ties it to the world (its position becomes
+        the map frame's origin, so the tie does not depend on the still unknown scale)."""
+        T = self.T_imu_sensor[port]
+        vm = self._vmaps.get(rec.frame_id)
+        if vm is None:
+            if len(self._vmaps) >= self.c.max_visual_maps:
+                self.ctx.count("visual_maps_exhausted")
+                self._warn_once("vmaps", "more visual maps than max_visual_maps=%d; poses of %r ignored",
+                                self.c.max_visual_maps, rec.frame_id)
+                return None
+            vm = self._vmaps[rec.frame_id] = _VisualMap(f"vmap{len(self._vmaps)}", z[0].copy(), deque())
+            self.ctx.count("visual_maps")
+            self.ctx.log.info("visual map %r tied to the world as %s at t_ns=%d", rec.frame_id, vm.block, rec.t_ns)
+            model = PoseMeasurement(self.layout, src.measures, T, map_block=vm.block, scaled=True)
+            z0 = (np.zeros(3), z[1])
+            m = Measurement(port, model, z0, self._noise(src, model, rec.covariance, "pose"), None)
+            m.on_apply = self._map_initializer(vm.block, T, src)
+            m.init_only = True
+            return rec.t_ns, m
+        z_rel = (z[0] - vm.origin, z[1])
+        self._visual_still(vm, rec.t_ns, z_rel[0], src)
+        model = PoseMeasurement(self.layout, src.measures, T, map_block=vm.block, scaled=True)
+        return rec.t_ns, Measurement(port, model, z_rel, self._noise(src, model, rec.covariance, "pose"), gate)
+
+    def _visual_still(self, vm: _VisualMap, t_ns: int, z_p: F, src: SourceConfig) -> None:
+        """Zero-velocity update when the tracker has not moved beyond its noise over a window."""
+        assert self.engine is not None
+        w = self.c.init.visual_still_window_s * 1e9
+        win = vm.window
+        win.append((t_ns, z_p.copy()))
+        while win and win[0][0] < t_ns - w:
+            win.popleft()
+        if len(win) < 3 or win[-1][0] - win[0][0] < 0.8 * w:
+            return
+        spread = float(np.max(np.linalg.norm(np.array([p for _, p in win]) - z_p, axis=1)))
+        if spread < 3.0 * src.position_std_m:
+            Rz = np.eye(3) * self.c.zupt.velocity_std_m_s**2
+            self.engine.measure(t_ns, Measurement("visual_still", self._zupt_model, np.zeros(3), Rz, None))
+            self.ctx.count("visual_still_updates")
+
+    def _map_initializer(self, block: str, T: F, src: SourceConfig) -> Any:
+        """Tie a new visual map's frame to the world through the current estimate."""
+        l, R_is = T[:3, 3], T[:3, :3]
+
+        def value_of(x: State, z: tuple[F, F]) -> tuple[F, F]:
+            p_c = x["p"] + x["R"] @ l
+            R_wv = x["R"] @ R_is @ z[1].T
+            return p_c - R_wv @ z[0] / float(x["scale"][0]), R_wv
+
+        def z_boxplus(z: tuple[F, F], dz: F) -> tuple[F, F]:
+            return z[0] + dz[:3], z[1] @ exp_so3_fast(dz[3:6])
+
+        Rz = np.diag([src.position_std_m**2] * 3 + [src.rotation_std_rad**2] * 3)
+
+        def apply(flt: Filter, z: tuple[F, F]) -> None:
+            flt.x, flt.P = initialize_block(flt.x, flt.P, block, value_of, z, Rz, z_boxplus)
+
+        return apply
+
+    # -- outputs ------------------------------------------------------------------------------------
+    def _check_timeouts(self, t_ns: int) -> None:
+        for port, src in self.c.sources.items():
+            if port in self._timed_out:
+                continue
+            if t_ns - self._last_seen.get(port, t_ns) > src.timeout_s * 1e9:
+                self._timed_out.add(port)
+                self.ctx.count(f"{port}_timeouts")
+                self.ctx.log.warning("source %r silent for more than %.2f s at t_ns=%d: predicting only",
+                                     port, src.timeout_s, t_ns)
+
+    def _emit(self, t_ns: int) -> None:
+        eng = self.engine
+        assert eng is not None
+        x = eng.flt.x
+        cov = eng.pose_covariance()
+        if not self.c.sources:
+            status = "imu_only"
+        elif len(self._timed_out) == len(self.c.sources):
+            status = "predict_only"
+        else:
+            status = "ok"
+        q_map = Rotation.from_matrix(x["R"]).as_quat()
+        q_odom = Rotation.from_matrix(eng.odom_R).as_quat()
+        self.ctx.emit("odom", PoseEstimate(t_ns, eng.odom_p.copy(), q_odom, self.c.odom_frame, self.c.body_frame,
+                                           cov, status))
+        self.ctx.emit("map", PoseEstimate(t_ns, x["p"].copy(), q_map, self.c.map_frame, self.c.body_frame,
+                                          cov.copy(), status))
+
+    def close(self) -> None:
+        if self.engine is None:
+            self.ctx.log.warning("closed before the filter started (no static start / no GPS track)")
+            return
+        x = self.engine.flt.x
+        st = self.engine.stats
+        self.ctx.count("updates_accepted", st.accepted)
+        self.ctx.count("updates_rejected", st.rejected)
+        self.ctx.count("replays", st.replayed)
+        self.ctx.log.info("end: scale %.5f visual units/m, ba %s, bg %s", float(x["scale"][0]),
+                          np.round(x["ba"], 4), np.round(x["bg"], 5))

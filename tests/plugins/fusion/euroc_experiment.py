@@ -1,0 +1,111 @@
+"""The scale experiment on real EuRoC V1_01: real 200 Hz IMU + OpenVINS truth poses x 0.37 + 1 cm noise.
+
+Shared by the test and the note; ``python -m`` it from the repo root to print the figures::
+
+    .venv/bin/python tests/plugins/fusion/euroc_experiment.py
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fusionkit.core.node import NodeContext
+from fusionkit.core.types import ImuSample, PoseEstimate, Record
+from fusionkit.plugins.fusion.config import FusionConfig
+from fusionkit.plugins.fusion.node import FusionEkf
+
+SCALE = 0.37
+
+
+@dataclass
+class EurocResult:
+    t_s: np.ndarray  # time since the first IMU sample, s
+    scale: np.ndarray  # estimated scale after each visual update
+    t_motion_s: float  # truth speed first above 0.1 m/s
+    t_first_visual_s: float
+    t_converged_s: float  # scale within 1 % from then on
+    ba_est: np.ndarray
+    bg_est: np.ndarray
+    ba_truth: np.ndarray
+    bg_truth: np.ndarray
+    counters: dict[str, int]
+
+
+def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int = 0) -> EurocResult:
+    imu = np.loadtxt(root / "mav0/imu0/data.csv", delimiter=",", comments="#")
+    gt = np.loadtxt(root / "groundtruth_openvins/V1_01_easy.csv", delimiter=",", comments="#")
+    t0 = int(imu[0, 0])
+    t_end = t0 + int(seconds * 1e9)
+    rng = np.random.default_rng(seed)
+    cfg = FusionConfig.model_validate({
+        "filter": filter_kind,
+        # EuRoC imu0/sensor.yaml noise figures
+        "accel_noise_density": 2.0e-3, "gyro_noise_density": 1.6968e-4,
+        "accel_random_walk": 3.0e-3, "gyro_random_walk": 1.9393e-5,
+        "max_visual_maps": 1,
+        "init": {"mode": "static", "static_samples": 200, "scale": 1.0, "scale_std": 1.0},
+        "sources": {"pose_vis": {"model": "visual_pose", "measures": ["x", "y", "z", "roll", "pitch", "yaw"],
+                                 "position_std_m": 0.01, "rotation_std_rad": 0.01}},
+    })
+    out: list[tuple[str, Record]] = []
+    ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)))
+    node = FusionEkf("fusion", cfg, ctx)
+    from scipy.spatial.transform import Rotation
+
+    vis = []
+    for row in gt:
+        t = int(row[0])
+        if t > t_end:
+            break
+        p = SCALE * row[1:4] + rng.normal(scale=0.01, size=3)
+        R = Rotation.from_quat([row[5], row[6], row[7], row[4]]) * Rotation.from_rotvec(rng.normal(scale=0.01, size=3))
+        vis.append((t, PoseEstimate(t, p, R.as_quat(), "vmap_euroc", "imu")))
+    i_vis = 0
+    t_s, scale = [], []
+    for row in imu:
+        t = int(row[0])
+        if t > t_end:
+            break
+        while i_vis < len(vis) and vis[i_vis][0] <= t:
+            node.process("pose_vis", vis[i_vis][1])
+            if node.engine is not None:
+                t_s.append((vis[i_vis][0] - t0) * 1e-9)
+                scale.append(float(node.engine.flt.x["scale"][0]))
+            i_vis += 1
+        node.process("imu", ImuSample(t, row[1:4].copy(), row[4:7].copy()))
+    node.close()
+    ts, sc = np.array(t_s), np.array(scale)
+    bad = np.nonzero(np.abs(sc / SCALE - 1.0) > 0.01)[0]
+    t_conv = float(ts[bad[-1] + 1]) if len(bad) and bad[-1] + 1 < len(ts) else (float(ts[0]) if not len(bad)
+                                                                                else float("inf"))
+    speed = np.linalg.norm(gt[:, 8:11], axis=1)
+    t_motion = (gt[np.argmax(speed > 0.1), 0] - t0) * 1e-9
+    assert node.engine is not None
+    x = node.engine.flt.x
+    k = int(np.argmin(np.abs(gt[:, 0] - min(t_end, gt[-1, 0]))))
+    return EurocResult(ts, sc, float(t_motion), float(ts[0]), t_conv, x["ba"].copy(), x["bg"].copy(),
+                       gt[k, 14:17].copy(), gt[k, 11:14].copy(), dict(ctx.counters))
+
+
+if __name__ == "__main__":
+    import sys
+    import time
+
+    root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("../shared/data/euroc_v101_micro")
+    seconds = float(sys.argv[2]) if len(sys.argv) > 2 else 40.0
+    kind = sys.argv[3] if len(sys.argv) > 3 else "ekf"
+    w0 = time.perf_counter()
+    r = run(root, seconds, kind)
+    print(f"{kind}: {seconds:.0f} s of V1_01 in {time.perf_counter() - w0:.1f} s wall")
+    print(f"motion starts at {r.t_motion_s:.2f} s; first visual update at {r.t_first_visual_s:.2f} s")
+    print(f"scale within 1% of {SCALE} from {r.t_converged_s:.2f} s on "
+          f"({r.t_converged_s - r.t_motion_s:.2f} s after motion starts); final {r.scale[-1]:.5f} "
+          f"(error {100 * (r.scale[-1] / SCALE - 1):+.3f} %)")
+    print(f"accel bias est {np.round(r.ba_est, 4)} truth {np.round(r.ba_truth, 4)} "
+          f"|diff| {np.linalg.norm(r.ba_est - r.ba_truth):.4f} m/s^2")
+    print(f"gyro bias  est {np.round(r.bg_est, 5)} truth {np.round(r.bg_truth, 5)} "
+          f"|diff| {np.linalg.norm(r.bg_est - r.bg_truth):.5f} rad/s")
+    print(f"counters {r.counters}")
