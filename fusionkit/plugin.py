@@ -54,6 +54,8 @@ BUILTIN_PLUGINS: Mapping[str, str] = {
     "hector_lidar": "fusionkit.plugins.hector_lidar",
     "euroc": "fusionkit.plugins.euroc",
     "rosbag": "fusionkit.plugins.rosbag",
+    "kitti": "fusionkit.plugins.kitti",
+    "csv_imu": "fusionkit.plugins.csv_imu",
 }
 
 _DIST = "fusionkit"
