@@ -56,6 +56,8 @@ BUILTIN_PLUGINS: Mapping[str, str] = {
     "rosbag": "fusionkit.plugins.rosbag",
     "kitti": "fusionkit.plugins.kitti",
     "csv_imu": "fusionkit.plugins.csv_imu",
+    "octomap_export": "fusionkit.plugins.octomap_export",
+    "hud_overlay": "fusionkit.plugins.hud_overlay",
 }
 
 _DIST = "fusionkit"
