@@ -1,78 +1,315 @@
-"""Strapdown dead reckoning: attitude, gravity compensation, double integration, ZUPT.
+"""Strapdown dead reckoning on batches of IMU samples: attitude, gravity, ZUPT, double integration.
 
-State: ``R_world_imu``, velocity and position in the world (z up).  For each sample with
-specific force ``f`` and rate ``w`` after bias removal:
+State: ``R_world_imu`` (as ``quat_xyzw``), velocity and position in a z-up world, gyro and accel
+biases, and a 9x9 error covariance over ``(dtheta_world, dv, dp)``.  For samples ``k`` of a batch,
+with ``w`` the bias-corrected rate and ``f`` the bias-corrected specific force:
 
-    R_k+1 = R_k exp((w_k + w_k+1)/2 dt)                (gyro, midpoint)
-    a_k   = R_k f_k + g                                (gravity compensation, g = (0, 0, -9.81))
-    v_k+1 = v_k + (a_k + a_k+1)/2 dt                   (trapezoid)
-    p_k+1 = p_k + (v_k + v_k+1)/2 dt
+    q_k = q_k-1 * Exp((w_k-1 + w_k)/2 dt_k)             (gyro, midpoint rule)
+    a_k = R(q_k) f_k + g,  g = (0, 0, -gravity)        (gravity compensation)
+    v_k = v_k-1 + (a_k-1 + a_k)/2 dt_k                 (trapezoid)
+    p_k = p_k-1 + (v_k-1 + v_k)/2 dt_k
+    v_k = 0 while the stationarity detector says still (zero-velocity update)
+
+The attitude is a complementary filter run once per batch: the batch's mean specific force, turned
+into the world, should point straight up; the small horizontal-axis rotation that makes it do so is
+applied with gain ``batch_time / time_constant`` (faster while still).  That corrects roll and pitch
+and leaves yaw to the gyro.  While still, the gyro bias and the accelerometer bias along gravity are
+re-estimated from the same samples.
+
+Everything inside a batch is vectorised (cumulative sums, a prefix-product of quaternions), so the
+cost per sample is a few numpy element operations.
 """
 
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from fusionkit.core.frames import exp_so3
+from fusionkit.core.frames import hat
+from fusionkit.plugins.imu_deadreckoning.quat import qcumprod, qexp, qmul, qnormalize, qrotate
 
 F = NDArray[np.float64]
 
+__all__ = ["BatchResult", "DeadReckoner", "DrParams", "tilt_quat_from_gravity"]
 
-class StrapdownState:
-    """Position, velocity, attitude and a diagonal position/velocity variance."""
+_Z = np.array([0.0, 0.0, 1.0])
 
-    def __init__(self, R: F, gravity: float) -> None:
-        self.R = R
+
+@dataclass(frozen=True)
+class DrParams:
+    """The numbers the integrator needs (a plain copy of the node's config, in SI units)."""
+
+    gravity_m_s2: float = 9.81
+    tilt_time_constant_s: float = 60.0
+    still_tilt_time_constant_s: float = 0.5
+    tilt_accel_gate_m_s2: float = 1.0
+    zupt: bool = True
+    still_window: int = 40
+    still_accel_std_m_s2: float = 0.08
+    still_gyro_rad_s: float = 0.05
+    zupt_sigma_m_s: float = 0.01
+    rebias_while_still: bool = True
+    bias_time_constant_s: float = 3.0
+    gyro_noise_density: float = 1.7e-4
+    accel_noise_density: float = 2.0e-3
+    use_ins_attitude: bool = False
+
+
+@dataclass
+class BatchResult:
+    """Per-sample outputs of one batch (``n`` samples)."""
+
+    t_ns: NDArray[np.int64]
+    p: F          # (n, 3) position in the world, m
+    v: F          # (n, 3) velocity in the world, m/s
+    q: F          # (n, 4) R_world_imu as quat_xyzw
+    w: F          # (n, 3) bias-corrected body rate, rad/s
+    still: NDArray[np.bool_]
+    P0: F         # 9x9 covariance before the batch
+    P1: F         # 9x9 covariance after it
+
+
+def tilt_quat_from_gravity(f_mean: F) -> F:
+    """``R_world_imu`` (quat_xyzw) with zero yaw whose world z axis is the measured up direction."""
+    up = f_mean / np.linalg.norm(f_mean)
+    axis = np.cross(up, _Z)  # rotates body 'up' onto world z
+    s = float(np.linalg.norm(axis))
+    if s < 1e-12:
+        return np.array([0.0, 0.0, 0.0, 1.0]) if up[2] > 0 else np.array([1.0, 0.0, 0.0, 0.0])
+    angle = float(np.arctan2(s, float(up @ _Z)))
+    return qexp(axis / s * angle)
+
+
+class DeadReckoner:
+    """The strapdown state and its batch update (no I/O, no records: arrays in, arrays out)."""
+
+    def __init__(self, params: DrParams) -> None:
+        self.c = params
+        self.g = np.array([0.0, 0.0, -params.gravity_m_s2])
+        self.q = np.array([0.0, 0.0, 0.0, 1.0])
         self.v = np.zeros(3)
         self.p = np.zeros(3)
-        self.g = np.array([0.0, 0.0, -gravity])
-        self.var_p = 0.0
-        self.var_v = 0.0
-        self.var_th = 0.0
-        self._a_prev: F | None = None
+        self.bg = np.zeros(3)
+        self.ba = np.zeros(3)
+        self.P = np.zeros((9, 9))
+        self.t_ns: int | None = None
         self._w_prev: F | None = None
+        self._a_prev: F | None = None
+        # samples waiting for the stationarity detector's look-ahead: (t, gyro, accel, q_ins)
+        self._tail: tuple[NDArray[np.int64], F, F, F | None] | None = None
+        self.extra_theta_var = 0.0  # added to the attitude variance by the next batch (saturation)
+        self.extra_v_var = 0.0
 
-    def step(self, w: F, f: F, dt: float, accel_var: float, gyro_var: float) -> None:
-        w_mid = w if self._w_prev is None else 0.5 * (w + self._w_prev)
-        a_prev = self._a_prev if self._a_prev is not None else self.R @ f + self.g
-        self.R = self.R @ exp_so3(w_mid * dt)
-        a = self.R @ f + self.g
-        v_new = self.v + 0.5 * (a_prev + a) * dt
-        self.p = self.p + 0.5 * (self.v + v_new) * dt
-        self.v = v_new
-        self._a_prev, self._w_prev = a, w
-        self.var_p += self.var_v * dt * dt
-        self.var_v += accel_var * dt + (9.81**2) * self.var_th * dt * dt
-        self.var_th += gyro_var * dt
+    # -- initialisation -------------------------------------------------------------------------
+
+    def initialize(self, t_ns: int, gyro_mean: F, accel_mean: F, q_ins: F | None = None) -> None:
+        """Start at rest at the origin: biases from a static window, tilt from gravity (or the INS)."""
+        self.q = tilt_quat_from_gravity(accel_mean) if q_ins is None else qnormalize(np.asarray(q_ins, float))
+        up_body = qrotate(np.array([-self.q[0], -self.q[1], -self.q[2], self.q[3]]), -self.g)
+        self.bg = np.asarray(gyro_mean, float).copy()
+        self.ba = np.asarray(accel_mean, float) - up_body
+        self.v[:] = 0.0
+        self.p[:] = 0.0
+        self.P = np.diag([1e-6] * 3 + [1e-8] * 3 + [0.0] * 3)
+        self.t_ns = int(t_ns)
+        self._w_prev = None
+        self._a_prev = None
+        self._tail = None
+
+    # -- the batch update -----------------------------------------------------------------------
+
+    def _quiet(self, f: F, w: F) -> NDArray[np.bool_]:
+        """Whether the window of ``still_window`` samples *starting* at each sample is quiet.
+
+        Quiet: the spread of the specific-force norm and the mean bias-corrected rate are both small.
+        Entries whose window runs past the end are False.
+        """
+        W = self.c.still_window
+        n = len(f)
+        out = np.zeros(n, dtype=bool)
+        if n < W:
+            return out
+        fn = np.sqrt(np.einsum("ij,ij->i", f, f)) - self.c.gravity_m_s2
+        wn = np.sqrt(np.einsum("ij,ij->i", w, w))
+        c1 = np.concatenate([[0.0], np.cumsum(fn)])
+        c2 = np.concatenate([[0.0], np.cumsum(fn * fn)])
+        cw = np.concatenate([[0.0], np.cumsum(wn)])
+        mean_f = (c1[W:] - c1[:-W]) / W
+        var_f = (c2[W:] - c2[:-W]) / W - mean_f * mean_f
+        mean_w = (cw[W:] - cw[:-W]) / W
+        out[: n - W + 1] = (var_f < self.c.still_accel_std_m_s2**2) & (mean_w < self.c.still_gyro_rad_s)
+        return out
+
+    def integrate(self, t_ns: NDArray[np.int64], gyro: F, accel: F, q_ins: F | None = None,
+                  *, final: bool = False) -> BatchResult | None:
+        """Take samples with strictly increasing ``t_ns`` (after :meth:`initialize`) and integrate.
+
+        A sample is still when the window of ``still_window`` samples starting at it is quiet, so the
+        last ``still_window - 1`` samples wait for the next call (look-ahead), unless ``final``.
+        Returns the samples integrated now, or None when all are still waiting.  ``q_ins`` (n, 4)
+        replaces the gyro attitude where ``use_ins_attitude`` is set.
+        """
+        c = self.c
+        assert self.t_ns is not None, "initialize() first"
+        if self._tail is not None:
+            tt, tw, tf, tq = self._tail
+            t_ns = np.concatenate([tt, t_ns])
+            gyro = np.concatenate([tw, gyro])
+            accel = np.concatenate([tf, accel])
+            if q_ins is not None and tq is not None:
+                q_ins = np.concatenate([tq, q_ins])
+        wc_all = gyro - self.bg
+        fc_all = accel - self.ba
+        use_still = c.zupt or c.rebias_while_still
+        quiet = self._quiet(fc_all, wc_all) if use_still else np.zeros(len(t_ns), dtype=bool)
+        W = c.still_window
+        n = len(t_ns) if final else max(0, len(t_ns) - (W - 1))
+        if final and use_still and len(t_ns) >= W:
+            quiet[len(t_ns) - W + 1:] = quiet[len(t_ns) - W]
+        if n < len(t_ns):
+            self._tail = (t_ns[n:], gyro[n:], accel[n:], None if q_ins is None else q_ins[n:])
+        else:
+            self._tail = None
+        if n == 0:
+            return None
+        t_ns = t_ns[:n]
+        wc, fc, still = wc_all[:n], fc_all[:n], quiet[:n]
+        dt = np.diff(np.concatenate([[self.t_ns], t_ns])).astype(float) * 1e-9
+        if c.use_ins_attitude and q_ins is not None:
+            q = qnormalize(q_ins[:n])
+        else:
+            w_prev = wc[:1] if self._w_prev is None else self._w_prev[None, :]
+            w_mid = 0.5 * (np.concatenate([w_prev, wc[:-1]]) + wc)
+            q = qnormalize(qmul(self.q, qcumprod(qexp(w_mid * dt[:, None]))))
+        a = qrotate(q, fc) + self.g
+        a_prev = a[:1] if self._a_prev is None else self._a_prev[None, :]
+        dv = 0.5 * (np.concatenate([a_prev, a[:-1]]) + a) * dt[:, None]
+        zupt = still if c.zupt else np.zeros(n, dtype=bool)
+        C = np.cumsum(dv, axis=0)
+        if zupt.any():
+            last = np.maximum.accumulate(np.where(zupt, np.arange(n), -1))
+            base = np.where((last >= 0)[:, None], C[np.maximum(last, 0)], -self.v[None, :])
+            v = C - base
+        else:
+            v = self.v[None, :] + C
+        v_prev = np.concatenate([self.v[None, :], v[:-1]])
+        p = self.p[None, :] + np.cumsum(0.5 * (v_prev + v) * dt[:, None], axis=0)
+
+        P0 = self.P.copy()
+        self._propagate_cov(float(dt.sum()), (a - self.g).mean(axis=0), bool(zupt.any()))
+        self.q, self.v, self.p = q[-1].copy(), v[-1].copy(), p[-1].copy()
+        self.t_ns = int(t_ns[-1])
+        self._w_prev, self._a_prev = wc[-1].copy(), a[-1].copy()
+        if not c.use_ins_attitude:
+            self._correct_tilt(a, dt, still)
+        if c.rebias_while_still and still.any():
+            self._rebias(wc[still], a[still], float(dt[still].sum()))
+        return BatchResult(np.asarray(t_ns), p, v, q, wc, still, P0, self.P.copy())
+
+    def _correct_tilt(self, a: F, dt: F, still: NDArray[np.bool_]) -> None:
+        f_world = (a - self.g).mean(axis=0)
+        norm = float(np.sqrt(f_world @ f_world))
+        if abs(norm - self.c.gravity_m_s2) > self.c.tilt_accel_gate_m_s2:
+            return
+        axis = np.array([f_world[1] / norm, -f_world[0] / norm, 0.0])  # (f / |f|) x z
+        s = float(np.hypot(axis[0], axis[1]))
+        if s < 1e-15:
+            return
+        angle = float(np.arctan2(s, float(f_world[2] / norm)))
+        tau = self.c.still_tilt_time_constant_s if still.all() else self.c.tilt_time_constant_s
+        gain = min(1.0, float(dt.sum()) / tau)
+        dq = qexp(axis / s * angle * gain)
+        self.q = qnormalize(qmul(dq, self.q))
+        # the correction removes part of the tilt uncertainty (horizontal axes)
+        self.P[0:2, 0:2] *= (1.0 - gain)
+        self.P[0:2, 0:2] += np.eye(2) * (gain * self.c.accel_noise_density / self.c.gravity_m_s2) ** 2
+
+    def _rebias(self, w_still: F, a_still: F, t_still_s: float) -> None:
+        alpha = min(1.0, t_still_s / self.c.bias_time_constant_s)
+        self.bg = self.bg + alpha * w_still.mean(axis=0)
+        # vertical residual acceleration while still is accelerometer bias along gravity
+        res_z = float(a_still[:, 2].mean())
+        q_inv = np.array([-self.q[0], -self.q[1], -self.q[2], self.q[3]])
+        self.ba = self.ba + alpha * qrotate(q_inv, np.array([0.0, 0.0, res_z]))
+
+    def _propagate_cov(self, T: float, f_world: F, zupt: bool) -> None:
+        """P <- Phi P Phi^T + Q over the batch (first-order, mean specific force of the batch).
+
+        Error state x = (dtheta, dv, dp): dtheta' = -n_g, dv' = -[f]x dtheta + n_a, dp' = dv.
+        """
+        Fm = np.zeros((9, 9))
+        Fm[3:6, 0:3] = -hat(f_world)
+        Fm[6:9, 3:6] = np.eye(3)
+        Phi = np.eye(9) + Fm * T + Fm @ Fm * (0.5 * T * T)
+        Qc = np.zeros((9, 9))
+        Qc[0:3, 0:3] = np.eye(3) * (self.c.gyro_noise_density**2 * T + self.extra_theta_var)
+        Qc[3:6, 3:6] = np.eye(3) * (self.c.accel_noise_density**2 * T + self.extra_v_var)
+        self.extra_theta_var = self.extra_v_var = 0.0
+        P = Phi @ self.P @ Phi.T + Qc
+        if zupt:
+            # Kalman update with a zero-velocity measurement: H = [0 I 0], R = sigma^2 I
+            S = P[3:6, 3:6] + np.eye(3) * self.c.zupt_sigma_m_s**2
+            K = P[:, 3:6] @ np.linalg.inv(S)
+            P = P - K @ P[3:6, :]
+        self.P = 0.5 * (P + P.T)
+
+    # -- control ---------------------------------------------------------------------------------
+
+    def shift(self, dp: F, dv: F, t_from_ns: int, t_zupt_ns: int | None) -> None:
+        """Apply a position/velocity change made at ``t_from_ns`` to the current state.
+
+        The state is linear in the initial position and velocity, so changing them at an earlier
+        time shifts the present by ``dp + dv * (t_end - t_from)`` with ``t_end`` the first
+        zero-velocity update since then (after which the velocity no longer carries the change).
+        """
+        assert self.t_ns is not None
+        t_end = self.t_ns if t_zupt_ns is None else min(t_zupt_ns, self.t_ns)
+        self.p = self.p + dp + dv * max(0.0, (t_end - t_from_ns) * 1e-9)
+        if t_zupt_ns is None:
+            self.v = self.v + dv
 
 
-def tilt_from_gravity(f_mean: F) -> F:
-    """``R_world_imu`` with zero yaw whose z axis matches the measured up direction."""
-    up = f_mean / np.linalg.norm(f_mean)
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(up, z)
-    s = np.linalg.norm(axis)
-    if s < 1e-12:
-        return np.eye(3) if up[2] > 0 else np.diag([1.0, -1.0, -1.0])
-    angle = np.arctan2(s, float(up @ z))
-    return exp_so3(axis / s * angle)
+class History:
+    """The last few seconds of per-sample ``(t, p, v, still)``, for controls stamped in the past."""
 
+    def __init__(self, seconds: float) -> None:
+        self.span_ns = int(seconds * 1e9)
+        self.blocks: deque[BatchResult] = deque()
 
-class StillnessDetector:
-    """Still when the accel-norm spread and the mean rate over a window are both small."""
+    def add(self, b: BatchResult) -> None:
+        self.blocks.append(b)
+        while len(self.blocks) > 1 and b.t_ns[-1] - self.blocks[1].t_ns[0] > self.span_ns:
+            self.blocks.popleft()
 
-    def __init__(self, window: int, accel_std: float, gyro_mean: float) -> None:
-        self.acc: deque[float] = deque(maxlen=window)
-        self.gyr: deque[float] = deque(maxlen=window)
-        self.accel_std = accel_std
-        self.gyro_mean = gyro_mean
+    def at(self, t_ns: int) -> tuple[F, F, int | None] | None:
+        """``(p, v)`` of the latest sample at or before ``t_ns`` and the time of the first ZUPT after it.
 
-    def update(self, w: F, f: F) -> bool:
-        self.acc.append(float(np.linalg.norm(f)))
-        self.gyr.append(float(np.linalg.norm(w)))
-        if len(self.acc) < (self.acc.maxlen or 0):
-            return False
-        return float(np.std(self.acc)) < self.accel_std and float(np.mean(self.gyr)) < self.gyro_mean
+        None when ``t_ns`` is older than the history.
+        """
+        if not self.blocks:
+            return None
+        t = np.concatenate([b.t_ns for b in self.blocks])
+        if t_ns < t[0]:
+            return None
+        k = int(np.searchsorted(t, t_ns, side="right")) - 1
+        p = np.concatenate([b.p for b in self.blocks])[k]
+        v = np.concatenate([b.v for b in self.blocks])[k]
+        after = np.flatnonzero(np.concatenate([b.still for b in self.blocks])[k + 1:])
+        return p.copy(), v.copy(), (int(t[k + 1 + after[0]]) if len(after) else None)
+
+    def shift(self, dp: F, dv: F, t_from_ns: int, t_zupt_ns: int | None) -> None:
+        """Apply the same change to the stored samples after ``t_from_ns`` (for later controls)."""
+        for b in self.blocks:
+            after = b.t_ns > t_from_ns
+            if not after.any():
+                continue
+            t_end = b.t_ns if t_zupt_ns is None else np.minimum(b.t_ns, t_zupt_ns)
+            span = np.maximum(0, t_end - t_from_ns) * 1e-9
+            b.p[after] += dp + dv[None, :] * span[after][:, None]
+            if t_zupt_ns is None:
+                b.v[after] += dv
+            else:
+                b.v[after & (b.t_ns < t_zupt_ns)] += dv

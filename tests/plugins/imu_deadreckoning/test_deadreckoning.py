@@ -1,0 +1,273 @@
+"""imu_deadreckoning: simulated drift with and without ZUPT, the EuRoC attitude, bad input, controls."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from fusionkit.core.node import NodeContext
+from fusionkit.core.types import ImuSample, PoseEstimate, ResetCommand, TwistEstimate, VelocitySync
+from fusionkit.errors import InputError
+from fusionkit.plugins.imu_deadreckoning.config import DeadReckoningConfig
+from fusionkit.plugins.imu_deadreckoning.node import ImuDeadReckoning
+from fusionkit.plugins.imu_deadreckoning.quat import qcumprod, qexp, qmul, qrotate, yaw_of
+from fusionkit.sim.motion import helmet_walk
+from fusionkit.testing import check_node_contract
+
+RATE_HZ = 200.0
+# An ADIS16448-class IMU (EuRoC's): white noise densities, and turn-on biases the calibration must remove
+GYRO_ND, ACCEL_ND = 1.7e-4, 2.0e-3
+GYRO_BIAS = np.array([2e-3, -1e-3, 1.5e-3])
+ACCEL_BIAS = np.array([4e-3, -3e-3, 2e-2])
+
+
+def sim_imu(seconds: float, still_s: float, *, seed: int = 0, noise: bool = True):
+    m = helmet_walk(seconds, still_s=still_s, seed=seed)
+    t = np.arange(int(seconds * RATE_HZ) + 1) / RATE_HZ
+    g, f = m.gyro(t), m.specific_force(t)
+    if noise:
+        rng = np.random.default_rng(seed + 100)
+        g = g + rng.normal(0, GYRO_ND * np.sqrt(RATE_HZ), g.shape) + GYRO_BIAS
+        f = f + rng.normal(0, ACCEL_ND * np.sqrt(RATE_HZ), f.shape) + ACCEL_BIAS
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    return m, t_ns, g, f
+
+
+def run_node(t_ns, g, f, q=None, controls=(), **params):
+    out: dict[str, list] = {"pose": [], "twist": []}
+    ctx = NodeContext("dr", lambda port, rec: out[port].append(rec))
+    node = ImuDeadReckoning("dr", DeadReckoningConfig(**params), ctx)
+    controls = sorted(controls, key=lambda c: c.t_ns)
+    ci = 0
+    for k in range(len(t_ns)):
+        while ci < len(controls) and controls[ci].t_ns <= t_ns[k]:
+            node.process("control", controls[ci])
+            ci += 1
+        node.process("imu", ImuSample(int(t_ns[k]), g[k], f[k], "imu", None if q is None else q[k]))
+    node.close()
+    return out["pose"], out["twist"], ctx.counters
+
+
+def drift(m, poses: list[PoseEstimate]) -> tuple[np.ndarray, np.ndarray]:
+    ok = [p for p in poses if p.status == "ok"]
+    ts = np.array([p.t_ns for p in ok]) / 1e9
+    est = np.array([p.p_m for p in ok])
+    truth = m.position(ts) - m.position(0.0)
+    return ts, np.linalg.norm(est - truth, axis=1)
+
+
+# -- helpers --------------------------------------------------------------------------------------
+
+
+def test_quaternion_helpers_match_scipy() -> None:
+    a, b = Rotation.random(50, random_state=1), Rotation.random(50, random_state=2)
+    assert np.allclose(Rotation.from_quat(qmul(a.as_quat(), b.as_quat())).as_matrix(), (a * b).as_matrix())
+    rv = np.random.default_rng(0).normal(size=(50, 3))
+    rv[:25] *= 1e-9  # tiny angles too
+    assert np.allclose(Rotation.from_quat(qexp(rv)).as_rotvec(), rv, atol=1e-15)
+    v = np.random.default_rng(1).normal(size=(50, 3))
+    assert np.allclose(qrotate(a.as_quat(), v), a.apply(v))
+    prod = a[0]
+    for k in range(1, 50):
+        prod = prod * a[k]
+    assert np.allclose(Rotation.from_quat(qcumprod(a.as_quat())[-1]).as_matrix(), prod.as_matrix())
+    assert np.allclose(yaw_of(a.as_quat()), a.as_euler("ZYX")[:, 0])
+
+
+def test_contract() -> None:
+    check_node_contract(ImuDeadReckoning)
+
+
+def test_demo_pipeline_still_validates(fk_pipeline) -> None:
+    import fusionkit
+
+    text = (Path(fusionkit.__file__).parent / "data" / "demo.yaml").read_text()
+    graph = fk_pipeline(text)
+    assert graph.node("dr").config.output_decimation == 10
+
+
+# -- simulated drift ------------------------------------------------------------------------------
+
+
+def test_standing_still_30_s_drifts_under_5_cm_with_zupt_and_more_without() -> None:
+    m, t_ns, g, f = sim_imu(32.0, still_s=40.0)  # a 2 s start, then 30 s more standing still
+    poses, _, counters = run_node(t_ns, g, f)
+    _, err = drift(m, poses)
+    assert err.max() <= 0.05
+    assert counters["zupt_samples"] > 0.9 * len(t_ns) - 400
+    poses, _, _ = run_node(t_ns, g, f, zupt=False, rebias_while_still=False)
+    _, err_free = drift(m, poses)
+    assert err_free[-1] > 0.05  # the test could fail: plain integration does drift
+
+
+def test_walk_25_s_drifts_less_than_the_study() -> None:
+    m, t_ns, g, f = sim_imu(27.0, still_s=2.0)
+    poses, twists, _ = run_node(t_ns, g, f)
+    _ts, err = drift(m, poses)
+    # the 2016 study: 5.8 m in 25 s of back-and-forth motion
+    assert err[-1] < 5.8
+    # velocities come with the poses, at the same times
+    assert [tw.t_ns for tw in twists] == [p.t_ns for p in poses if p.status == "ok"]
+    assert isinstance(twists[-1], TwistEstimate)
+
+
+def test_exact_imu_walk_is_integrated_to_the_millimetre_without_corrections() -> None:
+    m, t_ns, g, f = sim_imu(12.0, still_s=1.0, noise=False)
+    poses, _, _ = run_node(t_ns, g, f, **PLAIN)
+    _, err = drift(m, poses)
+    assert err.max() < 1e-3
+
+
+def test_position_covariance_grows_without_zupt_and_is_symmetric() -> None:
+    _m, t_ns, g, f = sim_imu(8.0, still_s=1.0)
+    poses, _, _ = run_node(t_ns, g, f, zupt=False)
+    ok = [p for p in poses if p.status == "ok"]
+    var = [np.trace(p.covariance[:3, :3]) for p in ok]
+    assert var[-1] > var[len(var) // 2] > var[0]
+    C = ok[-1].covariance
+    assert np.allclose(C, C.T) and np.linalg.eigvalsh(C).min() > -1e-12
+
+
+# -- real data: EuRoC V1_01 ------------------------------------------------------------------------
+
+
+def test_euroc_v101_roll_pitch_within_1_5_deg_rms(shared_data) -> None:
+    root = shared_data("euroc_v101_micro")
+    imu = np.loadtxt(root / "mav0/imu0/data.csv", delimiter=",", comments="#")
+    gt = np.loadtxt(root / "groundtruth_openvins/V1_01_easy.csv", delimiter=",", comments="#")
+    # configs/imu_only.yaml's settings: 4 s calibration, rotor vibration tolerated as "still", a 10 s
+    # tilt time constant (a MAV's accelerations average out; a walker's turns do not)
+    poses, _, _ = run_node(imu[:, 0].astype(np.int64), imu[:, 1:4], imu[:, 4:7],
+                           init_static_samples=800, still_accel_std_m_s2=0.4, tilt_time_constant_s=10.0)
+    ok = [p for p in poses if p.status == "ok"]
+    t = np.array([p.t_ns for p in ok])
+    j = np.clip(np.searchsorted(gt[:, 0], t), 1, len(gt) - 1)
+    j = np.where(np.abs(gt[j - 1, 0] - t) < np.abs(gt[j, 0] - t), j - 1, j)
+    sel = np.abs(gt[j, 0] - t) < 5e6  # truth is at 20 Hz: compare where a truth state is within 5 ms
+    R_true = Rotation.from_quat(gt[j[sel]][:, [5, 6, 7, 4]])
+    R_est = Rotation.from_quat(np.array([p.quat_xyzw for p in ok])[sel])
+    # tilt error: angle between the true and estimated up direction in the body frame (roll and pitch
+    # together; the IMU's x axis points up on the MAV, so Euler roll/pitch would be near gimbal lock)
+    up_t, up_e = R_true.inv().apply([0, 0, 1]), R_est.inv().apply([0, 0, 1])
+    tilt_deg = np.degrees(np.arccos(np.clip((up_t * up_e).sum(axis=1), -1, 1)))
+    assert len(tilt_deg) > 1500
+    assert np.sqrt(np.mean(tilt_deg**2)) < 1.5
+    M = R_est * R_true.inv()
+    yaw_drift_deg = np.degrees((M[0].inv() * M).as_rotvec()[:, 2])
+    assert abs(yaw_drift_deg[-1]) < 20.0  # reported in the note; a loose sanity bound here
+
+
+# -- bad input ------------------------------------------------------------------------------------
+
+
+def _still(n: int = 600, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    t_ns = (np.arange(n) * 5_000_000).astype(np.int64)
+    g = rng.normal(0, 2e-3, (n, 3))
+    f = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 2e-2, (n, 3))
+    return t_ns, g, f
+
+
+def test_nonfinite_repeated_backwards_and_gaps_are_counted_and_skipped() -> None:
+    t_ns, g, f = _still()
+    g[300] = np.nan
+    f[301, 2] = np.inf
+    t_ns = t_ns.copy()
+    t_ns[400] = t_ns[399]            # repeated
+    t_ns[450] = t_ns[449] - 1000     # backwards
+    t_ns[500:] += 500_000_000        # a 0.5 s gap
+    poses, _, counters = run_node(t_ns, g, f)
+    assert counters["nonfinite_samples"] == 2
+    assert counters["repeated_samples"] == 1
+    assert counters["time_backwards"] == 1
+    assert counters["gaps"] == 1
+    assert all(np.all(np.isfinite(p.p_m)) for p in poses)
+    assert np.linalg.norm(poses[-1].p_m) < 0.01
+
+
+def test_saturated_gyro_is_counted_and_inflates_the_attitude_covariance() -> None:
+    t_ns, g, f = _still()
+    g_sat = g.copy()
+    g_sat[300:310, 0] = 34.9  # full scale
+    base, _, _ = run_node(t_ns, g, f, zupt=False)
+    sat, _, counters = run_node(t_ns, g_sat, f, zupt=False)
+    assert counters["gyro_saturated"] == 10
+    assert "gyro_saturated" not in run_node(t_ns, g, f, zupt=False)[2]
+    assert np.trace(sat[-1].covariance[3:, 3:]) > 10 * np.trace(base[-1].covariance[3:, 3:])
+    f_sat = f.copy()
+    f_sat[200, 2] = 160.0
+    assert run_node(t_ns, g, f_sat)[2]["accel_saturated"] == 1
+
+
+def test_ins_attitude_is_used_and_missing_orientation_is_an_error() -> None:
+    t_ns, g, f = _still()
+    with pytest.raises(InputError, match="orientation_quat_xyzw"):
+        run_node(t_ns, g, f, attitude_source="ins")
+    q = np.tile(Rotation.from_euler("z", 0.7).as_quat(), (len(t_ns), 1))
+    q[350] = np.nan
+    poses, _, counters = run_node(t_ns, g, f, q=list(q), attitude_source="ins")
+    assert counters["ins_orientation_missing"] == 1
+    assert np.allclose(yaw_of(poses[-1].quat_xyzw), 0.7)
+
+
+def test_initializing_poses_fill_the_start() -> None:
+    t_ns, g, f = _still(300)
+    poses, _, _ = run_node(t_ns, g, f, output_decimation=10)
+    assert [p.status for p in poses[:9]] == ["initializing"] * 9
+    assert poses[-1].status == "ok"
+    steps = np.diff([p.t_ns for p in poses])
+    assert steps.max() == steps.min() == 50_000_000  # one pose every 10 samples, no gap
+
+
+# -- controls -------------------------------------------------------------------------------------
+
+# plain strapdown integration: no ZUPT, no re-biasing, no tilt correction (batch boundaries then do
+# not change the result, so a control applied on time and one applied late can be compared exactly)
+PLAIN = dict(zupt=False, rebias_while_still=False, tilt_time_constant_s=1e9, still_tilt_time_constant_s=1e9)
+
+
+def test_reset_zeroes_position_and_velocity_at_its_time() -> None:
+    m, t_ns, g, f = sim_imu(10.0, still_s=1.0, noise=False)
+    t_r = int(t_ns[1200])
+    poses, _twists, counters = run_node(t_ns, g, f, controls=[ResetCommand(t_r, "keyframe")],
+                                       output_decimation=1, **PLAIN)
+    assert counters["resets"] == 1
+    # poses are emitted as produced: those integrated before the reset reached the node stay as they
+    # were; the node's latency is batch_samples + still_window samples (under 0.5 s here)
+    after = [p for p in poses if p.t_ns > t_r + 500_000_000 and p.status == "ok"]
+    # from the reset on, the position is the truth's displacement since the reset, velocity restarts at 0
+    ts = np.array([p.t_ns for p in after]) / 1e9
+    truth = m.position(ts) - m.position(t_r / 1e9) - m.velocity(t_r / 1e9) * (ts - t_r / 1e9)[:, None]
+    assert np.abs(np.array([p.p_m for p in after]) - truth).max() < 2e-3
+
+
+def test_a_reset_stamped_in_the_past_equals_one_applied_on_time() -> None:
+    _m, t_ns, g, f = sim_imu(10.0, still_s=1.0)
+    t_r = int(t_ns[1000])
+    on_time, _, _ = run_node(t_ns, g, f, controls=[ResetCommand(t_r)], **PLAIN)
+    # the same reset arriving 0.8 s late (e.g. a keyframe confirmed later)
+    out: list = []
+    ctx = NodeContext("dr", lambda port, rec: out.append(rec) if port == "pose" else None)
+    node = ImuDeadReckoning("dr", DeadReckoningConfig(**PLAIN), ctx)
+    for k in range(len(t_ns)):
+        if k == 1160:
+            node.process("control", ResetCommand(t_r))
+        node.process("imu", ImuSample(int(t_ns[k]), g[k], f[k]))
+    node.close()
+    assert np.allclose(on_time[-1].p_m, out[-1].p_m, atol=2e-3)
+
+
+def test_velocity_sync_takes_the_given_velocity() -> None:
+    t_ns, g, f = _still()
+    v = np.array([0.5, -0.2, 0.0])
+    poses, twists, counters = run_node(t_ns, g, f, controls=[VelocitySync(int(t_ns[400]), v)],
+                                       zupt=False, rebias_while_still=False)
+    assert counters["velocity_syncs"] == 1
+    assert np.allclose(twists[-1].linear_m_s, v, atol=0.02)
+    dt = (t_ns[-1] - t_ns[400]) / 1e9
+    assert np.allclose(poses[-1].p_m, v * dt, atol=0.05)
+    wrong = VelocitySync(int(t_ns[400]), v, frame_id="map")
+    assert run_node(t_ns, g, f, controls=[wrong])[2]["velocity_sync_wrong_frame"] == 1
