@@ -21,6 +21,7 @@ __all__ = ["COMMAND_MODULES", "build_parser", "main"]
 COMMAND_MODULES: tuple[str, ...] = (
     "fusionkit.commands.pipeline",
     "fusionkit.commands.eval",
+    "fusionkit.commands.maps",
 )
 
 
