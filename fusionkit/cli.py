@@ -20,6 +20,7 @@ __all__ = ["COMMAND_MODULES", "build_parser", "main"]
 #: Modules that add subcommands (each defines ``register(subparsers)``).
 COMMAND_MODULES: tuple[str, ...] = (
     "fusionkit.commands.pipeline",
+    "fusionkit.commands.io",
     "fusionkit.commands.eval",
     "fusionkit.commands.maps",
 )

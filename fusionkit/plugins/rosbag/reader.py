@@ -116,12 +116,11 @@ class RosbagReader:
 
     def _open(self) -> Any:
         from rosbags.highlevel import AnyReader
-        from rosbags.typesys import Stores, get_typestore
 
         if not self.path.exists():
             raise InputError(f"{self.path}: no such bag")
         try:
-            reader = AnyReader([self.path], default_typestore=get_typestore(Stores.LATEST))
+            reader = AnyReader([self.path], default_typestore=_default_typestore())
             reader.open()
         except Exception as exc:  # rosbags raises several types (ReaderError, struct.error, ...)
             raise InputError(f"{self.path}: cannot open as a ROS bag: {_one_line(exc)}") from None
@@ -282,6 +281,18 @@ class RosbagReader:
     def topics(self) -> dict[str, tuple[str, int]]:
         """Every topic of the bag: message type and count."""
         return dict(self._topics)
+
+
+_TYPESTORE: list[Any] = []
+
+
+def _default_typestore() -> Any:
+    """The latest ROS 2 distribution's message definitions, built once (building takes ~0.2 s)."""
+    if not _TYPESTORE:
+        from rosbags.typesys import Stores, get_typestore
+
+        _TYPESTORE.append(get_typestore(Stores.LATEST))
+    return _TYPESTORE[0]
 
 
 def _one_line(exc: BaseException) -> str:
