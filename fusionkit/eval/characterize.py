@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import butter, sosfiltfilt
 from scipy.spatial.transform import Rotation, Slerp
 
 from fusionkit.errors import InputError
@@ -47,6 +46,8 @@ class MotionProfile:
 def _lowpass(x: Mat, fs_hz: float, cutoff_hz: float | None) -> Mat:
     if cutoff_hz is None or cutoff_hz >= 0.45 * fs_hz or len(x) < 30:
         return x
+    from scipy.signal import butter, sosfiltfilt  # heavy import: only when filtering
+
     sos = butter(4, cutoff_hz, fs=fs_hz, output="sos")
     # pad by three periods of the cutoff (odd extension keeps the slope at the ends)
     pad = min(len(x) - 1, int(3.0 * fs_hz / cutoff_hz))

@@ -93,7 +93,7 @@ class Poses:
 
     def transformed(self, S: Sim3) -> Poses:
         """``S`` applied to every pose (rotation unscaled, translation scaled): evo's Sim(3) alignment."""
-        return Poses(self.t_ns, S.apply(self.p), np.einsum("ij,njk->nik", S.R, self.R))
+        return Poses(self.t_ns, S.apply(self.p), S.R @ self.R)
 
     def planar(self) -> Poses:
         """Projected on the x-y plane: z = 0 and only the yaw (``atan2(R10, R00)``) kept."""
@@ -147,16 +147,26 @@ def associate(t_a_ns: NDArray[np.int64], t_b_ns: NDArray[np.int64], max_diff_s: 
 
 
 def rotation_angles_rad(R: Mat) -> Mat:
-    """Angle (rad, in [0, pi]) of each rotation matrix in an (N, 3, 3) stack."""
+    """Angle (rad, in [0, pi]) of each rotation matrix in an (N, 3, 3) stack.
+
+    ``atan2(|vee(R - R^T)| / 2, (tr R - 1) / 2)``: accurate near 0 and near pi, unlike ``arccos``.
+    """
     if len(R) == 0:
         return np.zeros(0)
-    return np.asarray(Rotation.from_matrix(R).magnitude(), dtype=float)
+    s = 0.5 * np.sqrt((R[:, 2, 1] - R[:, 1, 2]) ** 2 + (R[:, 0, 2] - R[:, 2, 0]) ** 2
+                      + (R[:, 1, 0] - R[:, 0, 1]) ** 2)
+    c = 0.5 * (R[:, 0, 0] + R[:, 1, 1] + R[:, 2, 2] - 1.0)
+    return np.asarray(np.arctan2(s, c))
+
+
+def _T(R: Mat) -> Mat:
+    return np.transpose(R, (0, 2, 1))
 
 
 def ape(est: Poses, ref: Poses) -> tuple[Mat, Mat]:
     """Per-pose translation error (m) and rotation error (rad) of associated, aligned poses."""
     e_t = np.linalg.norm(ref.p - est.p, axis=1)
-    e_R = np.einsum("nji,njk->nik", est.R, ref.R)  # R_est^T R_ref
+    e_R = _T(est.R) @ ref.R  # R_est^T R_ref
     return e_t, rotation_angles_rad(e_R)
 
 
@@ -262,8 +272,8 @@ class RpeResult:
 
 def _relative(P: Poses, i: NDArray[np.intp], j: NDArray[np.intp]) -> tuple[Mat, Mat]:
     """``T_i^-1 T_j`` for each pair: rotation (K, 3, 3) and translation (K, 3)."""
-    Ri_T = np.transpose(P.R[i], (0, 2, 1))
-    return Ri_T @ P.R[j], np.einsum("nij,nj->ni", Ri_T, P.p[j] - P.p[i])
+    Ri_T = _T(P.R[i])
+    return Ri_T @ P.R[j], (Ri_T @ (P.p[j] - P.p[i])[..., None])[..., 0]
 
 
 def rpe(est: Poses, ref: Poses, delta: DeltaSpec, *, pairs_from: Literal["est", "ref"] = "est",
@@ -275,7 +285,7 @@ def rpe(est: Poses, ref: Poses, delta: DeltaSpec, *, pairs_from: Literal["est", 
     Rp, tp = _relative(est, i, j)
     # E = Q_rel^-1 P_rel: t(E) = Rq^T (tp - tq), whose norm is |tp - tq|; R(E) = Rq^T Rp
     trans = np.linalg.norm(tp - tq, axis=1)
-    rot = rotation_angles_rad(np.einsum("nji,njk->nik", Rq, Rp))
+    rot = rotation_angles_rad(_T(Rq) @ Rp)
     steps = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(ref.p, axis=0), axis=1))])
     return RpeResult(delta, pairs, trans, rot, steps[j] - steps[i])
 
