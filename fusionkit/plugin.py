@@ -58,6 +58,7 @@ BUILTIN_PLUGINS: Mapping[str, str] = {
     "csv_imu": "fusionkit.plugins.csv_imu",
     "octomap_export": "fusionkit.plugins.octomap_export",
     "hud_overlay": "fusionkit.plugins.hud_overlay",
+    "pedometer": "fusionkit.plugins.pedometer",
 }
 
 _DIST = "fusionkit"

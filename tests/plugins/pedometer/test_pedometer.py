@@ -1,0 +1,169 @@
+"""pedometer and steps_csv: the Oxford walks against their ground-truth counts, streaming, bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fusionkit.core.node import NodeContext
+from fusionkit.core.types import ImuSample, PoseEstimate, StepEvent
+from fusionkit.errors import ConfigError
+from fusionkit.plugins.pedometer.config import PedometerConfig, StepsCsvConfig
+from fusionkit.plugins.pedometer.detector import DetectorParams, StepDetector, calibrate_weinberg_k, weinberg_stride
+from fusionkit.plugins.pedometer.node import Pedometer, StepsCsv
+from fusionkit.runner import run_pipeline
+from fusionkit.testing import check_node_contract
+
+REPO = Path(__file__).resolve().parents[3]
+CONFIG = REPO / "configs" / "pedometer_phone.yaml"
+POSITIONS = ("armband", "backpocket", "bag", "frontpocket", "hand", "neckpouch")
+
+
+def synthetic_walk(seconds: float = 30.0, step_hz: float = 1.8, seed: int = 0, irregular: bool = True):
+    """A phone bobbing once per step (plus a harmonic and noise), sampled at an irregular ~100 Hz."""
+    rng = np.random.default_rng(seed)
+    dt = rng.uniform(0.0085, 0.0105, int(seconds * 110)) if irregular else np.full(int(seconds * 100), 0.01)
+    t = np.cumsum(dt)
+    t = t[t < seconds]
+    walking = (t > 2.0) & (t < seconds - 2.0)
+    ph = 2 * np.pi * step_hz * (t - 2.0)
+    bob = walking * (3.0 * np.sin(ph) + 1.0 * np.sin(2 * ph + 0.5))
+    a = np.stack([0.3 * rng.normal(size=len(t)), 0.3 * rng.normal(size=len(t)), 9.81 + bob], axis=1)
+    n_steps = int(np.floor(step_hz * (seconds - 4.0) + 0.25))
+    return (t * 1e9).astype(np.int64), a, n_steps
+
+
+def run_node(t_ns, a, poses=(), **params):
+    out: list[StepEvent] = []
+    ctx = NodeContext("ped", lambda port, rec: out.append(rec))
+    node = Pedometer("ped", PedometerConfig(**params), ctx)
+    for p in poses:
+        node.process("pose", p)
+    for k in range(len(t_ns)):
+        node.process("imu", ImuSample(int(t_ns[k]), np.full(3, np.nan), a[k]))
+    node.close()
+    return out, ctx.counters
+
+
+def test_contracts() -> None:
+    check_node_contract(Pedometer)
+    check_node_contract(StepsCsv)
+
+
+def test_oxford_walks_within_1_percent_on_average_and_3_percent_worst(shared_data, tmp_path) -> None:
+    root = shared_data("oxford_step_counter") / "validation"
+    errors = {}
+    for pos in POSITIONS:
+        (f,) = root.glob(f"user1_{pos}_*.csv")
+        truth = int(np.loadtxt(f, delimiter=",", usecols=5)[-1])  # the separate device's cumulative count
+        out = tmp_path / pos
+        result = run_pipeline(CONFIG, str(f), out)
+        assert result.summary["status"] == "ok"
+        rows = np.loadtxt(out / "steps.csv", delimiter=",", skiprows=1, ndmin=2)
+        assert np.array_equal(rows[:, 1], np.arange(1, len(rows) + 1))  # cumulative count, one row per step
+        assert np.all(np.diff(rows[:, 0]) > 0)
+        errors[pos] = (len(rows) - truth) / truth
+    err = np.abs(np.array(list(errors.values())))
+    assert err.mean() <= 0.01, errors
+    assert err.max() <= 0.03, errors
+
+
+def test_result_does_not_depend_on_how_the_stream_is_cut() -> None:
+    t, a, _ = synthetic_walk()
+    whole = StepDetector(DetectorParams())
+    ref = whole.process(t, a) + whole.finish()
+    for block in (1, 7, 64):
+        det = StepDetector(DetectorParams())
+        got = []
+        for s in range(0, len(t), block):
+            got += det.process(t[s:s + block], a[s:s + block])
+        got += det.finish()
+        assert [g[0] for g in got] == [r[0] for r in ref]
+        assert np.allclose([g[1] for g in got], [r[1] for r in ref])
+
+
+@pytest.mark.parametrize("step_hz", [1.4, 1.8, 2.4])
+def test_synthetic_walk_counts_every_step(step_hz: float) -> None:
+    t, a, n = synthetic_walk(step_hz=step_hz, seed=int(step_hz * 10))
+    steps, counters = run_node(t, a)
+    assert abs(len(steps) - n) <= 1
+    assert counters["steps"] == len(steps)
+    gaps = np.diff([s.t_ns for s in steps]) / 1e9
+    assert np.all(gaps >= 0.3)  # the minimum step interval
+
+
+def test_standing_still_gives_no_steps() -> None:
+    rng = np.random.default_rng(3)
+    t = (np.arange(3000) * 1e7).astype(np.int64)
+    a = np.array([0.0, 0.0, 9.81]) + rng.normal(0, 0.05, (3000, 3))
+    assert run_node(t, a)[0] == []
+
+
+def test_heading_from_pose_and_covariance() -> None:
+    t, a, _ = synthetic_walk(seconds=12.0)
+    yaw = 0.8
+    q = np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)])
+    steps, _ = run_node(t, a, poses=[PoseEstimate(0, np.zeros(3), q)])
+    s = steps[3]
+    assert s.heading_rad == pytest.approx(yaw)
+    assert np.allclose(s.displacement_m, s.stride_m * np.array([np.cos(yaw), np.sin(yaw)]))
+    along = np.array([np.cos(yaw), np.sin(yaw)])
+    assert along @ s.covariance_m2 @ along == pytest.approx((0.1 * s.stride_m) ** 2)
+    blind, _ = run_node(t, a)  # no pose: heading unknown, cross-track deviation = stride
+    n = np.array([0.0, 1.0])  # cross-track for heading 0
+    assert n @ blind[3].covariance_m2 @ n == pytest.approx(blind[3].stride_m**2)
+
+
+def test_weinberg_calibration_reproduces_the_distance() -> None:
+    ranges = np.array([4.0, 6.0, 5.5, 7.2])
+    k = calibrate_weinberg_k(ranges, 2.8)
+    assert weinberg_stride(ranges, k).sum() == pytest.approx(2.8)
+    with pytest.raises(ValueError, match="positive"):
+        calibrate_weinberg_k(np.zeros(3), 2.0)
+
+
+def test_bad_samples_are_counted_and_skipped() -> None:
+    t, a, n = synthetic_walk(seconds=20.0)
+    a = a.copy()
+    t = t.copy()
+    a[100] = np.nan
+    a[200, 1] = np.inf
+    t[300] = t[299]
+    t[400] = t[399] - 5
+    steps, counters = run_node(t, a)
+    assert counters["nonfinite_samples"] == 2
+    assert counters["repeated_samples"] == 1 and counters["time_backwards"] == 1
+    assert abs(len(steps) - n) <= 1
+
+
+def test_a_long_pause_restarts_the_filter() -> None:
+    t, a, n = synthetic_walk(seconds=20.0)
+    t2 = np.concatenate([t, t + t[-1] + 5_000_000_000])
+    steps, counters = run_node(t2, np.concatenate([a, a]))
+    assert counters["gaps"] == 1
+    assert abs(len(steps) - 2 * n) <= 2
+
+
+def test_bad_band_is_a_config_error() -> None:
+    from fusionkit.core.config import validate_params
+
+    with pytest.raises(ConfigError, match="band_low_hz < band_high_hz"):
+        validate_params(PedometerConfig, {"band_low_hz": 4.0, "band_high_hz": 3.0}, source="x.yaml",
+                        prefix=["nodes", "steps", "params"])
+
+
+def test_steps_csv_writes_rows_as_they_come_and_needs_an_output_dir(tmp_path) -> None:
+    ctx = NodeContext("out", lambda p, r: None, output_dir=tmp_path)
+    sink = StepsCsv("out", StepsCsvConfig(path="sub/steps.csv"), ctx)
+    sink.process("steps", StepEvent(10, 0.7))
+    text = (tmp_path / "sub" / "steps.csv").read_text()
+    assert text == "t_ns,count,stride_m\n10,1,0.7\n"  # flushed before close
+    sink.process("steps", StepEvent(20, float("nan")))
+    sink.close()
+    assert (tmp_path / "sub" / "steps.csv").read_text().splitlines()[-1] == "20,2,nan"
+    mem = StepsCsv("out", StepsCsvConfig(), NodeContext("out", lambda p, r: None))
+    mem.process("steps", StepEvent(10, 0.7))
+    mem.close()
+    assert mem.path is None and mem.count == 1
