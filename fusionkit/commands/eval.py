@@ -46,6 +46,9 @@ def register(sub: Any) -> None:
                                      "a run directory with truth.tum, or a trajectory file")
     p.add_argument("--format", help="trajectory file format (default: guessed)")
     p.add_argument("--imu-stream", help="the recording's IMU stream (default: the first imu stream)")
+    p.add_argument("--truth", help="ground truth from this trajectory file instead of the recording's")
+    p.add_argument("--param", action="append", metavar="KEY=VALUE",
+                   help="reader parameter (input.params), e.g. truth_file=gt.csv for a EuRoC folder; repeatable")
     p.add_argument("--cutoff", type=float, default=5.0, help="low-pass cutoff on the truth, Hz (0: none)")
     p.add_argument("--static-speed", type=float, default=0.05, help="static below this speed, m/s")
     p.add_argument("--static-rate", type=float, default=0.1, help="static below this angular rate, rad/s")
@@ -126,10 +129,25 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_truth_and_imu(arg: str, fmt: str | None, imu_stream: str | None) -> tuple[Any, Any, str]:
+def _params(items: list[str] | None) -> dict[str, Any]:
+    import yaml
+
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise InputError(f"--param {item!r}: expected KEY=VALUE")
+        out[key.strip()] = yaml.safe_load(value) if value.strip() else ""
+    return out
+
+
+def _load_truth_and_imu(arg: str, fmt: str | None, imu_stream: str | None, truth_file: str | None = None,
+                        params: dict[str, Any] | None = None) -> tuple[Any, Any, str]:
     from fusionkit.eval.sources import recording_imu, recording_truth
     from fusionkit.io.trajectory import read_trajectory
 
+    if truth_file is not None:
+        return read_trajectory(truth_file, fmt), recording_imu(arg, imu_stream, params), f"{arg} + {truth_file}"
     path = Path(arg)
     if path.is_dir() and (path / "truth.tum").is_file():
         return read_trajectory(path / "truth.tum", "tum"), None, str(path / "truth.tum")
@@ -137,17 +155,18 @@ def _load_truth_and_imu(arg: str, fmt: str | None, imu_stream: str | None) -> tu
         from fusionkit.eval.sources import open_recording
 
         try:  # a recording file (a bag, a log) if a reader takes it, else a trajectory file
-            open_recording(arg).close()
+            open_recording(arg, params).close()
         except InputError:
             return read_trajectory(path, fmt), None, str(path)
-    return recording_truth(arg), recording_imu(arg, imu_stream), arg
+    return recording_truth(arg, params), recording_imu(arg, imu_stream, params), arg
 
 
 def cmd_characterize(args: argparse.Namespace) -> int:
     from fusionkit.eval.characterize import characterization_plots, characterize, saturation_lines
     from fusionkit.io.atomic import atomic_write_text
 
-    truth, imu, name = _load_truth_and_imu(args.recording, args.format, args.imu_stream)
+    truth, imu, name = _load_truth_and_imu(args.recording, args.format, args.imu_stream, args.truth,
+                                           _params(args.param))
     for opt in ("cutoff", "static_speed", "static_rate", "min_static"):
         v = getattr(args, opt)
         if not math.isfinite(v) or v < 0:

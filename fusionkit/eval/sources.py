@@ -14,6 +14,7 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -71,15 +72,16 @@ def load_reference(arg: str, fmt: str | None = None) -> tuple[Trajectory, str]:
     return recording_truth(arg), f"{arg} (truth)"
 
 
-def open_recording(source: str) -> RecordingReader:
-    """Open ``source`` with the first installed reader that recognises it."""
+def open_recording(source: str, params: dict[str, Any] | None = None) -> RecordingReader:
+    """Open ``source`` with the first installed reader that recognises it (``params``: its input.params)."""
     from fusionkit.core.config import PipelineConfig
     from fusionkit.plugin import make_registry
     from fusionkit.runner import open_reader
 
     if not source.startswith("synthetic:") and not Path(source).exists():
         raise InputError(f"{source}: no such file, directory or recording")
-    return open_reader(source, PipelineConfig(), make_registry())
+    cfg = PipelineConfig.model_validate({"input": {"params": dict(params or {})}})
+    return open_reader(source, cfg, make_registry())
 
 
 def _truth_stream(reader: RecordingReader, source: str) -> str:
@@ -90,9 +92,9 @@ def _truth_stream(reader: RecordingReader, source: str) -> str:
     return names[0]
 
 
-def recording_truth(source: str) -> Trajectory:
+def recording_truth(source: str, params: dict[str, Any] | None = None) -> Trajectory:
     """The ground-truth trajectory of a recording."""
-    reader = open_recording(source)
+    reader = open_recording(source, params)
     try:
         poses = [r for r in reader.iter_stream(_truth_stream(reader, source)) if isinstance(r, PoseEstimate)]
     finally:
@@ -102,9 +104,9 @@ def recording_truth(source: str) -> Trajectory:
     return Trajectory.from_poses(poses)
 
 
-def recording_imu(source: str, stream: str | None = None) -> ImuData | None:
+def recording_imu(source: str, stream: str | None = None, params: dict[str, Any] | None = None) -> ImuData | None:
     """The recording's IMU stream (``stream`` or the first of type imu), or None when it has none."""
-    reader = open_recording(source)
+    reader = open_recording(source, params)
     try:
         imu = [s.name for s in reader.streams().values() if s.type_name == "imu" and not s.is_truth]
         if stream is not None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -88,7 +89,6 @@ def test_cli_characterize_on_a_recording_and_a_trajectory_file(tmp_path: Any, ca
     assert main(["characterize", "synthetic:walk?seconds=8", "-o", str(tmp_path / "c")]) == 0
     out = capsys.readouterr().out
     assert "distance travelled" in out and "gyro: no saturation found" in out
-    import json
 
     data = json.loads((tmp_path / "c" / "characterize.json").read_text())
     assert data["static_periods"][0][0] == 0.0 and data["static_periods"][0][1] > 2.5  # 3 s standing
@@ -98,3 +98,16 @@ def test_cli_characterize_on_a_recording_and_a_trajectory_file(tmp_path: Any, ca
     assert main(["characterize", str(tmp_path / "walk.tum"), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["distance_m"] == pytest.approx(20.0, rel=0.02)
+
+
+def test_characterize_a_real_euroc_flight(shared_data: Any, capsys: Any) -> None:
+    """EuRoC V1_01 (Vicon truth, ADIS16448 IMU): SOURCE.md says about 58 m in 145 s of flight."""
+    d = shared_data("euroc_v101_micro")
+    assert main(["characterize", str(d), "--param", "truth_file=groundtruth_openvins/V1_01_easy_original.txt",
+                 "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["distance_m"] == pytest.approx(58.0, rel=0.03)
+    assert data["duration_s"] == pytest.approx(1403715417.857 - 1403715274.302, abs=0.05)
+    assert data["static_periods"][0][0] == 0.0  # the MAV sits still before take-off
+    assert not any(axis["saturated"] for axis in data["gyro"])  # the ADIS16448 reads to 17 rad/s
+    assert data["max_rate_rad_s"] < data["raw_max_rate_rad_s"] < 2.0
