@@ -39,7 +39,7 @@ F = NDArray[np.float64]
 class ErrorStateEKF:
     """Error-state EKF over a :class:`~fusionkit.core.state.State` (see the module docstring)."""
 
-    def __init__(self, x: State, P: F) -> None:
+    def __init__(self, x: State, P: F, iterations: int = 1) -> None:
         P = np.asarray(P, dtype=float)
         n = x.layout.size
         if P.shape != (n, n):
@@ -47,6 +47,7 @@ class ErrorStateEKF:
         self.x = x
         self.P = P.copy()
         self._I = np.eye(n)
+        self.iterations = iterations
 
     @property
     def layout(self) -> StateLayout:
@@ -61,22 +62,35 @@ class ErrorStateEKF:
         self.P = Fm @ self.P @ Fm.T + Q  # P⁻ = F P Fᵀ + Q
 
     def update(self, model: MeasurementModel, z: Any, R: F, gate: float | None = None) -> UpdateResult:
-        H = model.jacobian(self.x)
-        if H is None:
-            H = numeric_measurement_jacobian(model, self.x)
-        y = model.residual(z, model.predict(self.x))  # y = z ⊟ h(x⁻)
-        PHt = self.P @ H.T
-        S = H @ PHt + R  # S = H P Hᵀ + R
-        S = 0.5 * (S + S.T)
-        try:
-            cS = cho_factor(S, check_finite=False)
-        except np.linalg.LinAlgError:
-            return UpdateResult(False, float("inf"), y)
-        d2 = float(y @ cho_solve(cS, y, check_finite=False))
-        if gate is not None and not d2 <= gate:
-            return UpdateResult(False, d2, y)
-        K = cho_solve(cS, PHt.T, check_finite=False).T  # K = P Hᵀ S⁻¹
+        """One update; with ``iterations > 1`` an iterated EKF (Gauss-Newton on the same prior):
+        ``y_i = z ⊟ h(x_i) + H_i (x_i ⊟ x⁻)``, ``x_i+1 = x⁻ ⊞ K_i y_i``."""
+        x_prior = self.x
+        xi = x_prior
+        d2 = 0.0
+        y0 = np.zeros(model.dim)
+        for it in range(max(1, self.iterations)):
+            H = model.jacobian(xi)
+            if H is None:
+                H = numeric_measurement_jacobian(model, xi)
+            y = model.residual(z, model.predict(xi))  # y = z ⊟ h(x)
+            if it == 0:
+                y0 = y
+            else:
+                y = y + H @ xi.residual(x_prior)
+            PHt = self.P @ H.T
+            S = H @ PHt + R  # S = H P Hᵀ + R
+            S = 0.5 * (S + S.T)
+            try:
+                cS = cho_factor(S, check_finite=False)
+            except np.linalg.LinAlgError:
+                return UpdateResult(False, float("inf"), y0)
+            if it == 0:
+                d2 = float(y @ cho_solve(cS, y, check_finite=False))
+                if gate is not None and not d2 <= gate:
+                    return UpdateResult(False, d2, y)
+            K = cho_solve(cS, PHt.T, check_finite=False).T  # K = P Hᵀ S⁻¹
+            xi = x_prior.boxplus(K @ y)
         IKH = self._I - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
-        self.x = self.x.boxplus(K @ y)
-        return UpdateResult(True, d2, y)
+        self.x = xi
+        return UpdateResult(True, d2, y0)

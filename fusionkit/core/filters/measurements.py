@@ -41,7 +41,7 @@ class PositionMeasurement:
     """World position of a point at ``lever_arm_m`` in the IMU frame (a GPS antenna): ``z = p + R l``."""
 
     def __init__(self, layout: StateLayout, measures: Sequence[str] = ("x", "y", "z"),
-                 lever_arm_m: Sequence[float] = (0.0, 0.0, 0.0)) -> None:
+                 lever_arm_m: Sequence[float] | F = (0.0, 0.0, 0.0)) -> None:
         self.axes = np.array([("x", "y", "z").index(m) for m in measures])
         self.dim = len(self.axes)
         self.l = np.asarray(lever_arm_m, dtype=float)

@@ -102,8 +102,8 @@ class FusionConfig(StrictModel):
     scale_random_walk: float = Field(1e-4, ge=0, description="Visual-scale drift, (visual units per metre)/sqrt(s)")
     max_visual_maps: int = Field(2, ge=0, le=16, description="Visual map frames the state holds (a tracker's "
                                                              "new map after a loss takes the next one)")
-    init: InitConfig = Field(default_factory=InitConfig, description="How the filter starts")  # type: ignore[arg-type]
-    zupt: ZuptConfig = Field(default_factory=ZuptConfig, description="Zero-velocity updates")  # type: ignore[arg-type]
+    init: InitConfig = Field(default_factory=InitConfig, description="How the filter starts")
+    zupt: ZuptConfig = Field(default_factory=ZuptConfig, description="Zero-velocity updates")
     sources: dict[str, SourceConfig] = Field(default_factory=dict, description="Input port (pose_*, gps_*, "
                                              "twist_*) -> how it is fused")
     max_lag_s: float = Field(0.5, ge=0, description="Measurements up to this much older than the newest IMU "

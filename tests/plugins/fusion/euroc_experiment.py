@@ -46,9 +46,10 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
         "accel_noise_density": 2.0e-3, "gyro_noise_density": 1.6968e-4,
         "accel_random_walk": 3.0e-3, "gyro_random_walk": 1.9393e-5,
         "max_visual_maps": 1,
-        "init": {"mode": "static", "static_samples": 200, "scale": 1.0, "scale_std": 1.0},
+        "init": {"mode": "static", "static_samples": 200, "scale": 1.0, "scale_std": 1.0,
+                 "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01},
         "sources": {"pose_vis": {"model": "visual_pose", "measures": ["x", "y", "z", "roll", "pitch", "yaw"],
-                                 "position_std_m": 0.01, "rotation_std_rad": 0.01}},
+                                 "position_std_m": 0.01, "rotation_std_rad": 0.03}},
     })
     out: list[tuple[str, Record]] = []
     ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)))

@@ -1,0 +1,136 @@
+"""fusion_ekf: contract, schema errors, gating counts, lag replay equals in-order, timeouts, odom
+continuity, and the visual scale on a simulated helmet walk."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fusionkit.core.config import validate_params
+from fusionkit.core.node import NodeContext
+from fusionkit.core.types import ImuSample, PoseEstimate, Record
+from fusionkit.errors import ConfigError
+from fusionkit.plugins.fusion.config import FusionConfig
+from fusionkit.plugins.fusion.node import FusionEkf
+from fusionkit.sim.motion import helmet_walk
+from fusionkit.testing import check_node_contract
+
+G = np.array([0.0, 0.0, 9.81])
+
+
+def test_contract() -> None:
+    check_node_contract(FusionEkf, n_records=300)
+
+
+@pytest.mark.parametrize(("params", "match"), [
+    ({"accel_noise_density": 0.0}, r"accel_noise_density"),
+    ({"sources": {"pose_v": {"model": "visual_pose", "measures": ["x", "vx"]}}}, r"measures"),
+    ({"sources": {"gps_a": {"model": "pose", "measures": ["x"]}}}, r"must start with 'pose'"),
+    ({"sources": {"pose_a": {"model": "pose", "measures": ["x"], "gate_probabilty": 0.9}}}, r"gate_probabilty"),
+    ({"init": {"mode": "gps_track"}}, r"gps_track"),
+])
+def test_bad_params_are_one_line_config_errors(params: dict, match: str) -> None:
+    with pytest.raises(ConfigError, match=match) as info:
+        validate_params(FusionConfig, params, source="configs/x.yaml", prefix=["nodes", "fusion", "params"])
+    assert "\n" not in str(info.value).strip()
+
+
+def _node(sources: dict, **kw: object) -> tuple[FusionEkf, list[tuple[str, Record]], NodeContext]:
+    out: list[tuple[str, Record]] = []
+    ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)))
+    cfg = FusionConfig.model_validate({"init": {"static_samples": 50}, "sources": sources, **kw})
+    return FusionEkf("fusion", cfg, ctx), out, ctx
+
+
+def _still_imu(t_ns: int) -> ImuSample:
+    return ImuSample(t_ns, np.zeros(3), G.copy())
+
+
+MOCAP = {"pose_mocap": {"model": "pose", "measures": ["x", "y", "z"], "position_std_m": 0.01}}
+
+
+def test_outlier_is_gated_and_counted() -> None:
+    node, _, ctx = _node(MOCAP)
+    for k in range(400):
+        t = k * 5_000_000
+        node.process("imu", _still_imu(t))
+        if k > 60 and k % 10 == 0:
+            p = np.array([3.0, 0, 0]) if k == 200 else np.zeros(3)
+            node.process("pose_mocap", PoseEstimate(t, p, np.array([0, 0, 0, 1.0])))
+    node.close()
+    assert ctx.counters["pose_mocap_rejected"] == 1
+    assert ctx.counters["pose_mocap_accepted"] == 32  # 33 sent, one gated out
+    assert node.engine is not None and np.linalg.norm(node.engine.flt.x["p"]) < 0.01
+
+
+def _run_with_lag(lag_ns: int) -> np.ndarray:
+    node, _, ctx = _node(MOCAP, zupt={"enabled": False})
+    pending: list[tuple[int, PoseEstimate]] = []
+    for k in range(300):
+        t = k * 5_000_000
+        f = G + np.array([0.2 * np.sin(k / 30), 0.1, 0.0])
+        node.process("imu", ImuSample(t, np.array([0.0, 0.0, 0.01]), f))
+        if k > 60 and k % 10 == 3:
+            pending.append((t + lag_ns, PoseEstimate(t, np.array([0.01 * k, 0.0, 0.0]) * 1e-2,
+                                                     np.array([0, 0, 0, 1.0]))))
+        while pending and pending[0][0] <= t:
+            node.process("pose_mocap", pending.pop(0)[1])
+    assert node.engine is not None
+    if lag_ns:
+        assert ctx.counters["pose_mocap_accepted"] > 0
+        assert node.engine.stats.replayed > 0
+    return np.concatenate([node.engine.flt.x["p"], node.engine.flt.x["v"], node.engine.flt.P.ravel()])
+
+
+def test_lagged_measurements_replayed_equal_in_order() -> None:
+    np.testing.assert_allclose(_run_with_lag(30_000_000), _run_with_lag(0), rtol=1e-8, atol=1e-12)
+
+
+def test_timeout_predicts_only_and_counts() -> None:
+    node, out, ctx = _node({"pose_mocap": {**MOCAP["pose_mocap"], "timeout_s": 0.3}})
+    for k in range(600):
+        t = k * 5_000_000
+        node.process("imu", _still_imu(t))
+        if 60 < k < 200 and k % 10 == 0:
+            node.process("pose_mocap", PoseEstimate(t, np.zeros(3), np.array([0, 0, 0, 1.0])))
+    assert ctx.counters["pose_mocap_timeouts"] == 1
+    statuses = [rec.status for port, rec in out if port == "map"]
+    assert statuses[-1] == "predict_only" and "ok" in statuses
+    # covariance on every pose
+    assert all(isinstance(rec, PoseEstimate) and rec.covariance is not None for _, rec in out)
+
+
+def test_odom_never_jumps_map_does() -> None:
+    node, out, _ = _node({"pose_mocap": {**MOCAP["pose_mocap"], "gate_probability": 1.0}})
+    for k in range(400):
+        t = k * 5_000_000
+        node.process("imu", _still_imu(t))
+        if k == 300:
+            node.process("pose_mocap", PoseEstimate(t, np.array([0.5, 0, 0]), np.array([0, 0, 0, 1.0])))
+    odom = np.array([rec.p_m for port, rec in out if port == "odom"])
+    mp = np.array([rec.p_m for port, rec in out if port == "map"])
+    assert np.max(np.abs(np.diff(mp[:, 0]))) > 0.2  # the map output takes the correction
+    assert np.max(np.linalg.norm(np.diff(odom, axis=0), axis=1)) < 1e-3  # odom does not
+
+
+def test_visual_scale_on_simulated_walk() -> None:
+    """Truth poses x 0.37 + 1 cm noise as a tracker's unscaled map, exact IMU: scale found from 1.0."""
+    mo = helmet_walk(12.0, still_s=2.0)
+    node, _, ctx = _node(
+        {"pose_vis": {"model": "visual_pose", "measures": ["x", "y", "z"], "position_std_m": 0.01}},
+        max_visual_maps=1, zupt={"enabled": False},
+        init={"static_samples": 200, "scale": 1.0, "scale_std": 1.0, "gyro_bias_std_rad_s": 0.001,
+              "tilt_std_rad": 0.01, "visual_still_window_s": 1000.0})
+    rng = np.random.default_rng(0)
+    t = np.arange(0.0, 12.0, 0.005)
+    gy, sf = mo.gyro(t), mo.specific_force(t)
+    for i, ti in enumerate(t):
+        tn = round(ti * 1e9)
+        if i % 10 == 0 and i:
+            p = 0.37 * mo.position(ti).reshape(3) + rng.normal(scale=0.01, size=3)
+            node.process("pose_vis", PoseEstimate(tn, p, mo.rotation(ti).as_quat().reshape(4), "vm", "imu"))
+        node.process("imu", ImuSample(tn, gy[i], sf[i]))
+    assert node.engine is not None
+    s = float(node.engine.flt.x["scale"][0])
+    assert abs(s / 0.37 - 1.0) < 0.03
+    assert ctx.counters["visual_maps"] == 1
