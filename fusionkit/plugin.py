@@ -56,6 +56,7 @@ BUILTIN_PLUGINS: Mapping[str, str] = {
     "rosbag": "fusionkit.plugins.rosbag",
     "kitti": "fusionkit.plugins.kitti",
     "csv_imu": "fusionkit.plugins.csv_imu",
+    "fusion": "fusionkit.plugins.fusion",
     "octomap_export": "fusionkit.plugins.octomap_export",
     "hud_overlay": "fusionkit.plugins.hud_overlay",
     "pedometer": "fusionkit.plugins.pedometer",
