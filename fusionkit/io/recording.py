@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -58,10 +58,17 @@ def nonfinite_field(rec: Record, allow: Iterable[str] = ()) -> str | None:
         if name in allowed:
             continue
         v = getattr(rec, name)
-        if isinstance(v, float | int):
+        if v is None:
+            continue
+        if isinstance(v, np.ndarray) and v.size <= 16:
+            # NaN and inf propagate through a sum (cheaper than np.isfinite(v).all() on small vectors;
+            # a sum beyond 1.8e308 would also count as non-finite, far past any physical value)
+            if not math.isfinite(sum(v.ravel().tolist())):
+                return name
+        elif isinstance(v, float | int):
             if not math.isfinite(v):
                 return name
-        elif v is not None and not np.isfinite(np.asarray(v, dtype=float)).all():
+        elif not np.isfinite(np.asarray(v, dtype=float)).all():
             return name
     return None
 
@@ -90,19 +97,24 @@ class RecordGuard:
             return sum(self.skipped.get(stream, {}).values())
         return sum(sum(c.values()) for c in self.skipped.values())
 
-    def filter(self, stream: str, items: Iterable[tuple[str, Record]],
-               allow_nonfinite: Iterable[str] = ()) -> Iterator[Record]:
-        """Yield the good records of ``items`` (``(where, record)`` pairs), in the order given."""
+    def filter(self, stream: str, items: Iterable[tuple[Any, Record]],
+               locate: Callable[[Any], str] = str, allow_nonfinite: Iterable[str] = ()) -> Iterator[Record]:
+        """Yield the good records of ``items`` (``(place, record)`` pairs), in the order given.
+
+        ``locate(place)`` turns a place (a line number, a message index) into the ``file: record``
+        text of a message; it is called only for bad records.
+        """
         allow = tuple(allow_nonfinite)
         last: int | None = None
-        for where, rec in items:
+        for place, rec in items:
             bad_field = nonfinite_field(rec, allow)
             if bad_field is not None:
-                self.bad(stream, "nonfinite", where, f"{bad_field} is not finite")
+                self.bad(stream, "nonfinite", locate(place), f"{bad_field} is not finite")
                 continue
             if last is not None and rec.t_ns < last:
-                self.bad(stream, "backwards", where,
-                         f"time goes backwards ({rec.t_ns} ns after {last} ns, {(last - rec.t_ns) / 1e6:.3f} ms)")
+                self.bad(stream, "backwards", locate(place),
+                         f"time goes backwards ({rec.t_ns} ns after {last} ns, "
+                         f"{(last - rec.t_ns) / 1e6:.3f} ms)")
                 continue
             last = rec.t_ns
             yield rec

@@ -139,7 +139,8 @@ class EurocReader:
         self.config = config
         self.guard = RecordGuard(config.on_bad_record)
         self._calib = Calibration()
-        self._imu: dict[str, _Csv] = {}
+        self._imu_paths: dict[str, Path] = {}
+        self._imu: dict[str, _Csv] = {}  # parsed on first use: opening a folder to read frames stays cheap
         self._cams: dict[str, _Csv] = {}
         self._kinds: dict[str, str] = {}
         for d in sorted(p for p in mav0.iterdir() if p.is_dir()):
@@ -154,7 +155,7 @@ class EurocReader:
             if not csv.is_file():
                 continue
             if kind == "imu":
-                self._imu[d.name] = read_numeric_csv(csv, 7, "timestamp [ns], w_xyz [rad/s], a_xyz [m/s^2]")
+                self._imu_paths[d.name] = csv
             elif kind == "camera":
                 self._cams[d.name] = read_image_csv(csv)
         self._truth: tuple[Path, Any] | None = None
@@ -177,8 +178,8 @@ class EurocReader:
 
     def streams(self) -> Mapping[str, StreamInfo]:
         out: dict[str, StreamInfo] = {}
-        for name, csv in self._imu.items():
-            out[name] = StreamInfo(name, "imu", len(csv.t_ns), name, description=f"{name}/data.csv")
+        for name in self._imu_paths:
+            out[name] = StreamInfo(name, "imu", len(self._imu_csv(name).t_ns), name, description=f"{name}/data.csv")
         for name, csv in self._cams.items():
             out[name] = StreamInfo(name, "camera", len(csv.t_ns), name,
                                    description=f"{name}/data.csv + {name}/data/*.png, decoded lazily")
@@ -192,7 +193,8 @@ class EurocReader:
         return out
 
     def span_ns(self) -> tuple[int, int] | None:
-        ts = [c.t_ns for c in (*self._imu.values(), *self._cams.values()) if len(c.t_ns)]
+        imus = [self._imu_csv(n) for n in self._imu_paths]
+        ts = [c.t_ns for c in (*imus, *self._cams.values()) if len(c.t_ns)]
         if not ts:
             return None
         return int(min(t.min() for t in ts)), int(max(t.max() for t in ts))
@@ -205,14 +207,17 @@ class EurocReader:
         return self._calib
 
     def iter_stream(self, name: str) -> Iterator[Record]:
-        if name in self._imu:
-            return self.guard.filter(name, self._imu_items(name))
+        if name in self._imu_paths:
+            path = self._imu_paths[name]
+            return self.guard.filter(name, self._imu_items(name), lambda line: f"{path}:{line}")
         if name in self._cams:
             return self.guard.filter(name, self._camera_items(name))
         if name == "truth" and self._truth is not None:
-            return self.guard.filter(name, self._truth_items())
+            tpath = self._truth[0]
+            return self.guard.filter(name, self._truth_items(), lambda k: f"{tpath}: pose {k}")
         if name == "leica0" and self._leica is not None:
-            return self.guard.filter(name, self._leica_items())
+            lpath = self._leica.path
+            return self.guard.filter(name, self._leica_items(), lambda line: f"{lpath}:{line}")
         raise InputError(f"{self.source}: no stream {name!r} (streams: {', '.join(self.streams()) or 'none'})")
 
     def close(self) -> None:
@@ -220,13 +225,20 @@ class EurocReader:
 
     # -- records -----------------------------------------------------------------------------------
 
-    def _imu_items(self, name: str) -> Iterator[tuple[str, Record]]:
-        csv = self._imu[name]
+    def _imu_csv(self, name: str) -> _Csv:
+        if name not in self._imu:
+            self._imu[name] = read_numeric_csv(self._imu_paths[name], 7,
+                                               "timestamp [ns], w_xyz [rad/s], a_xyz [m/s^2]")
+        return self._imu[name]
+
+    def _imu_items(self, name: str) -> Iterator[tuple[int, Record]]:
+        csv = self._imu_csv(name)
         vals = np.asarray(csv.values)
         gyro, acc = vals[:, 0:3], vals[:, 3:6]
-        where = str(csv.path)
-        for k in range(len(csv.t_ns)):
-            yield (f"{where}:{csv.lines[k]}", ImuSample(int(csv.t_ns[k]), gyro[k], acc[k], name))
+        lines = csv.lines.tolist()
+        t_ns = csv.t_ns.tolist()
+        for k in range(len(t_ns)):
+            yield (lines[k], ImuSample(t_ns[k], gyro[k], acc[k], name))
 
     def _camera_items(self, name: str) -> Iterator[tuple[str, Record]]:
         import cv2
@@ -247,21 +259,21 @@ class EurocReader:
                 continue
             yield (where, CameraFrame(int(csv.t_ns[k]), name, img, name))
 
-    def _truth_items(self) -> Iterator[tuple[str, Record]]:
+    def _truth_items(self) -> Iterator[tuple[int, Record]]:
         assert self._truth is not None
-        path, traj = self._truth
+        traj = self._truth[1]
         c = self.config
         for k in range(len(traj)):
-            yield (f"{path}: pose {k}", PoseEstimate(int(traj.t_ns[k]), traj.p_m[k], traj.quat_xyzw[k],
+            yield (k, PoseEstimate(int(traj.t_ns[k]), traj.p_m[k], traj.quat_xyzw[k],
                                                      c.world_frame, c.body_frame))
 
-    def _leica_items(self) -> Iterator[tuple[str, Record]]:
+    def _leica_items(self) -> Iterator[tuple[int, Record]]:
         assert self._leica is not None
         csv = self._leica
         vals = np.asarray(csv.values)
         q = np.array([0.0, 0.0, 0.0, 1.0])
         for k in range(len(csv.t_ns)):
-            yield (f"{csv.path}:{csv.lines[k]}",
+            yield (int(csv.lines[k]),
                    PoseEstimate(int(csv.t_ns[k]), vals[k], q, self.config.world_frame, "leica0",
                                 covariance=_POS_ONLY_COV, status="position_only"))
 

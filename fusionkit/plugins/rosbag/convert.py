@@ -73,9 +73,9 @@ def _cov6(c: Any) -> NDArray[np.float64] | None:
 def imu(msg: Any, t_ns: int, ctx: ConvertContext) -> Record:
     orient = None
     if float(msg.orientation_covariance[0]) != -1.0:  # REP-145: -1 means no orientation estimate
-        q = _quat(msg.orientation)
-        if np.linalg.norm(q) > 1e-6:
-            orient = q
+        o = msg.orientation
+        if o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w > 1e-12:  # all zeros: no estimate either
+            orient = np.array([o.x, o.y, o.z, o.w], dtype=float)
     return ImuSample(t_ns, _vec(msg.angular_velocity), _vec(msg.linear_acceleration), frame(msg.header.frame_id),
                      orient)
 

@@ -134,10 +134,10 @@ def test_missing_image_is_skipped_or_an_error(euroc_copy: Path) -> None:
 def test_wrong_columns_and_bad_numbers_are_errors(euroc_copy: Path) -> None:
     _edit_imu(euroc_copy, 7, lambda s: ",".join(s.split(",")[:5]))
     with pytest.raises(InputError, match=r"imu0/data\.csv:7: expected 7 columns .* got 5"):
-        EurocReader(str(euroc_copy), EurocConfig())
+        EurocReader(str(euroc_copy), EurocConfig()).streams()  # the IMU csv is parsed on first use
     _edit_imu(euroc_copy, 7, lambda s: "12x,1,2,3,4,5,6")
     with pytest.raises(InputError, match=r"imu0/data\.csv:7: expected an integer time in ns"):
-        EurocReader(str(euroc_copy), EurocConfig())
+        list(EurocReader(str(euroc_copy), EurocConfig()).iter_stream("imu0"))
 
 
 def test_not_an_euroc_folder(tmp_path: Path) -> None:
