@@ -76,7 +76,8 @@ def _node_centers(keys_d: I64, depth: I64 | int, res: float) -> F64:
 def _level(depth: int, keys16: I64, leaf_depth: I64, res: float, block_shift: int) -> VoxelLevel:
     fine = leaf_depth >= depth
     # finer leaves merge into their depth-`depth` ancestor; coarser (pruned) leaves stay themselves
-    k_fine = np.unique(keys16[fine] >> (TREE_DEPTH - depth), axis=0)
+    packed = np.unique(_pack(0, keys16[fine] >> (TREE_DEPTH - depth)))  # 1-D unique: far faster than axis=0
+    k_fine = np.stack([(packed >> 32) & 0xFFFF, (packed >> 16) & 0xFFFF, packed & 0xFFFF], axis=1)
     coarse_d = leaf_depth[~fine]
     k_coarse = keys16[~fine] >> (TREE_DEPTH - coarse_d)[:, None]
     d_all = np.concatenate([np.full(len(k_fine), depth, dtype=np.int64), coarse_d])
