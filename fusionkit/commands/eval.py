@@ -30,7 +30,7 @@ def register(sub: Any) -> None:
                         "(default: 1s)")
     p.add_argument("--pairs-from", choices=["est", "ref"], default="est",
                    help="trajectory whose path cuts the RPE segments (evo's default: est)")
-    p.add_argument("--all-pairs", action="store_true", help="RPE: every pose starts a segment (s and f only)")
+    p.add_argument("--all-pairs", action="store_true", help="RPE: every pose starts a segment")
     p.add_argument("--planar", action="store_true", help="2D estimators: compare x, y and yaw only")
     p.add_argument("--gap", type=float, help="coverage: pose intervals longer than this are gaps, s "
                                              "(default: 3x the estimate's median interval)")

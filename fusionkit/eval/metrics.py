@@ -198,13 +198,39 @@ def parse_delta(text: str) -> DeltaSpec:
     return DeltaSpec(value, unit)
 
 
-def rpe_pairs(poses: Poses, delta: DeltaSpec, *, all_pairs: bool = False) -> NDArray[np.intp]:
+def _path_all_pairs(p: Mat, delta_m: float, tol_m: float) -> NDArray[np.intp]:
+    """Every pose ``i`` paired with the later pose whose path distance from it is nearest ``delta_m``
+    (the first such pose on a tie), kept when within ``tol_m`` of it."""
+    D = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    n = len(D)
+    i = np.arange(n - 1)
+    k = np.searchsorted(D, D[i] + delta_m, side="left")
+    best = np.full(len(i), -1, dtype=np.intp)
+    best_err = np.full(len(i), np.inf)
+    # the nearest path distance is at k - 1 or k; look one further each way for rounding, and take the
+    # first index of a run of equal distances (a standstill), as an argmin over the whole tail does
+    for off in (-2, -1, 0, 1):
+        j = k + off
+        ok = (j > i) & (j < n)
+        jj = np.where(ok, j, i + 1)
+        jj = np.maximum(np.searchsorted(D, D[jj], side="left"), i + 1)
+        err = np.abs((D[jj] - D[i]) - delta_m)
+        better = ok & ((err < best_err) | ((err == best_err) & (jj < best)))
+        best = np.where(better, jj, best)
+        best_err = np.where(better, err, best_err)
+    keep = (best >= 0) & (best_err <= tol_m)
+    return np.stack([i[keep], best[keep]], axis=1).astype(np.intp)
+
+
+def rpe_pairs(poses: Poses, delta: DeltaSpec, *, all_pairs: bool = False,
+              rel_tol: float = 0.1) -> NDArray[np.intp]:
     """(K, 2) index pairs ``(i, j)`` of the RPE segments of ``poses``.
 
     Consecutive mode: the first segment starts at pose 0; a segment ends at the first pose where the
     path travelled (``m``, summed step by step), the time elapsed (``s``) or the frame count (``f``)
-    reaches ``delta``; the next one starts there.  ``all_pairs`` (``s`` and ``f`` only): every pose
-    starts a segment.
+    reaches ``delta``; the next one starts there.  ``all_pairs``: every pose starts a segment, ending
+    ``delta`` later (``s``, ``f``) or at the pose whose path distance is nearest ``delta`` within
+    ``rel_tol * delta`` (``m``, as evo).
     """
     n = len(poses)
     if n < 2:
@@ -231,7 +257,7 @@ def rpe_pairs(poses: Poses, delta: DeltaSpec, *, all_pairs: bool = False) -> NDA
         ids = np.array(out)
     else:
         if all_pairs:
-            raise InputError("RPE: all pairs is supported for deltas in seconds or frames, not metres")
+            return _path_all_pairs(poses.p, float(delta.value), rel_tol * float(delta.value))
         steps = np.linalg.norm(np.diff(poses.p, axis=0), axis=1).tolist()
         out = [0]
         acc = 0.0

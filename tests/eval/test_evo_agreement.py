@@ -74,6 +74,20 @@ def test_kitti_rpe_10m_equals_stored_evo_result(evo_data: Path, name: str) -> No
     assert np.max(np.abs(r.trans_m - arr)) < 2e-6
 
 
+@pytest.mark.parametrize(("name", "topic"), [("orb", "ORB-SLAM"), ("sptam", "S-PTAM")])
+def test_rpe_for_each_equals_stored_evo_result(evo_data: Path, name: str, topic: str) -> None:
+    """Mean RPE over all 10..50 m sub-sequences of ROS_example.bag (segments cut on the reference)."""
+    with zipfile.ZipFile(evo_data / "res_files" / f"{name}_rpe-for-each.zip") as z:
+        stats = json.loads(z.read("stats.json"))
+        assert json.loads(z.read("info.json"))["ref_name"] == "groundtruth"
+    ref = read_trajectory(evo_data / "ROS_example.bag", "bag", topic="groundtruth")
+    est = read_trajectory(evo_data / "ROS_example.bag", "bag", topic=topic)
+    deltas = tuple(DeltaSpec(float(d), "m") for d in (10, 20, 30, 40, 50))
+    res = evaluate(est, ref, EvalOptions(align="none", deltas=deltas, pairs_from="ref", all_pairs=True))
+    for r in res.rpes:
+        assert r.trans.mean == pytest.approx(stats[f"{r.delta.value:.1f}"], abs=TOL), str(r.delta)
+
+
 # -- against evo's API ---------------------------------------------------------------------------------
 
 evo = pytest.importorskip("evo", reason="evo (a test dependency) is not installed")
@@ -155,6 +169,23 @@ def test_kitti_equals_evo_api_on_the_same_poses(evo_data: Path, align: str) -> N
     np.testing.assert_allclose(res.rpes[0].trans_m, rpe.error, rtol=0, atol=TOL)
     if align == "sim3":
         assert res.sim3_scale is not None
+
+
+@pytest.mark.parametrize("pairs_from", ["est", "ref"])
+def test_all_pairs_by_path_equals_evo_api(evo_data: Path, pairs_from: str) -> None:
+    from evo.core import metrics, sync
+
+    r, e = sync.associate_trajectories(_evo_read(evo_data / "fr2_desk_groundtruth.txt"),
+                                       _evo_read(evo_data / "fr2_desk_ORB.txt"), max_diff=0.01)
+    want = metrics.RPE(metrics.PoseRelation.translation_part, 0.5, metrics.Unit.meters, 0.1, True,
+                       pairs_from == "ref")
+    want.process_data((r, e))
+    est = read_trajectory(evo_data / "fr2_desk_ORB.txt")
+    res = evaluate(est, read_trajectory(evo_data / "fr2_desk_groundtruth.txt"),
+                   EvalOptions(align="none", deltas=(DeltaSpec(0.5, "m"),), all_pairs=True,
+                               pairs_from=pairs_from))  # type: ignore[arg-type]
+    assert len(res.rpes[0].trans_m) == len(want.error) > 1000
+    np.testing.assert_allclose(res.rpes[0].trans_m, want.error, rtol=0, atol=TOL)
 
 
 def test_planar_equals_evo_projection(evo_data: Path) -> None:

@@ -132,8 +132,9 @@ def test_rpe_pairs_in_frames_seconds_and_metres(circle: Any) -> None:
     assert len(rpe_pairs(P, DeltaSpec(1.0, "s"), all_pairs=True)) == 31
     pairs = rpe_pairs(P, DeltaSpec(0.95, "m"))  # chords of 0.1 m steps: 10 steps make 0.95 m
     assert pairs[:2].tolist() == [[0, 10], [10, 20]]
-    with pytest.raises(InputError, match="all pairs"):
-        rpe_pairs(P, DeltaSpec(1, "m"), all_pairs=True)
+    # all pairs by path: each pose to the one nearest 1 m further along (steps are ~0.1 m here)
+    ap = rpe_pairs(P, DeltaSpec(1.0, "m"), all_pairs=True)
+    assert ap[0].tolist() == [0, 10] and len(ap) == 31
 
 
 @pytest.mark.parametrize("bad", ["10", "m", "-1s", "1.5f", "3 km"])
