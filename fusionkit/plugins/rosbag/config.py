@@ -32,6 +32,11 @@ class RosbagConfig(StrictModel):
                                                      "PoseWithCovarianceStamped poses (they name none)")
     image_mode: Literal["unchanged", "grayscale", "color"] = Field(
         "grayscale", description="Images: as encoded, 8-bit grey, or 8-bit BGR")
+    calibration: list[str] = Field(
+        default_factory=list,
+        description="Calibration files recorded with the bag (Kalibr camchain / imu / imucam YAML, EuRoC "
+                    "sensor.yaml, URDF); relative paths are relative to the bag's folder.  Their extrinsics "
+                    "join /tf_static's (a file wins where both give the same frame pair)")
     on_bad_record: Literal["skip", "error"] = Field(
         "skip", description="A NaN value, a time going backwards or an undecodable image: skip the message "
                             "with a warning (counted), or stop with an error naming bag, topic and message")

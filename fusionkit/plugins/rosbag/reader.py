@@ -9,8 +9,9 @@ Readable types (see :data:`~fusionkit.plugins.rosbag.convert.CONVERTERS`): senso
 CompressedImage, NavSatFix, LaserScan, MagneticField; nav_msgs/Odometry (a pose stream, plus a twist
 stream ``<name>.twist``); geometry_msgs PoseStamped, PoseWithCovarianceStamped, TransformStamped.
 ``tf2_msgs/TFMessage``: ``/tf_static`` gives the static extrinsics (``frames()``); one transform on
-``/tf`` becomes a pose stream with ``input.params.tf_poses``.  Record times are header stamps
-(``time_source: header``) or the bag's receive times (``bag``).
+``/tf`` becomes a pose stream with ``input.params.tf_poses``.  Calibration files named in
+``input.params.calibration`` (Kalibr, EuRoC sensor.yaml, URDF) add cameras, IMU noise and extrinsics.
+Record times are header stamps (``time_source: header``) or the bag's receive times (``bag``).
 
 Bad input:
 
@@ -37,6 +38,7 @@ import numpy as np
 from fusionkit.core.node import StreamInfo
 from fusionkit.core.types import PoseEstimate, Record
 from fusionkit.errors import InputError
+from fusionkit.io.calibration import Calibration, read_calibration
 from fusionkit.io.recording import RecordGuard
 from fusionkit.plugins.rosbag.config import RosbagConfig
 from fusionkit.plugins.rosbag.convert import (
@@ -111,6 +113,12 @@ class RosbagReader:
                 raise InputError(f"{self.path}: input.params.truth names {name!r}, which is not a stream "
                                  f"(streams: {', '.join(self._streams) or 'none'})")
         self._static = self._read_static()
+        self._calib = Calibration()
+        for f in config.calibration:
+            cp = Path(f) if Path(f).is_absolute() else self.path.parent / f
+            if not cp.is_file():
+                raise InputError(f"{self.path}: input.params.calibration: no such file {f!r}")
+            self._calib = self._calib.merge(read_calibration(cp))
 
     # -- opening -----------------------------------------------------------------------------------
 
@@ -264,7 +272,12 @@ class RosbagReader:
         return self.guard.filter(name, items, lambda k: f"{self.path}: {topic} message {k}")
 
     def frames(self) -> list[tuple[str, str, Any]]:
-        return list(self._static)
+        pairs = {(p, c) for p, c, _ in self._calib.extrinsics}
+        return [e for e in self._static if (e[0], e[1]) not in pairs] + list(self._calib.extrinsics)
+
+    def calibration(self) -> Calibration:
+        """What the ``calibration`` files say (cameras, IMU noise, extrinsics)."""
+        return self._calib
 
     def span_ns(self) -> tuple[int, int] | None:
         return self._span

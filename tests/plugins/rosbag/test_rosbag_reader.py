@@ -249,3 +249,23 @@ def test_images_raw_and_compressed(tmp_path: Path) -> None:
     assert r.skipped == {"/cam/raw": {"bad_message": 1}, "/cam/png": {"bad_message": 1}}
     with pytest.raises(InputError, match=r"cams: /cam/raw message 3: image encoding 'yuv422' is not supported"):
         list(RosbagReader(str(bag), RosbagConfig(on_bad_record="error")).iter_stream("/cam/raw"))
+
+
+def test_calibration_files_beside_the_bag(shared_data, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    bag = tmp_path / "husky.bag"
+    bag.symlink_to(shared_data("robot_localization_bags") / "test1.bag")
+    # the static transform of robot_localization's ROS 1 test launch, written as a URDF joint
+    (tmp_path / "husky.urdf").write_text(
+        '<robot name="husky"><link name="base_link"/><link name="imu_link"/>'
+        '<joint name="imu" type="fixed"><parent link="base_link"/><child link="imu_link"/>'
+        '<origin xyz="0 -0.3 0.52" rpy="1.570796327 0 -1.570796327"/></joint></robot>')
+    r = RosbagReader(str(bag), RosbagConfig(topics={"imu": "/imu/data"}, calibration=["husky.urdf"]))
+    (p, c, T), = r.frames()
+    assert (p, c) == ("base_link", "imu_link")
+    np.testing.assert_allclose(T[:3, 3], [0, -0.3, 0.52])
+    # SOURCE.md: gravity reads on +y of imu_link; this transform turns it into +z of base_link
+    acc = np.mean([s.accel_m_s2 for s in r.iter_stream("imu")], axis=0)
+    up = T[:3, :3] @ (acc / np.linalg.norm(acc))
+    assert up[2] > 0.99
+    with pytest.raises(InputError, match=r"input\.params\.calibration: no such file 'nope\.yaml'"):
+        RosbagReader(str(bag), RosbagConfig(calibration=["nope.yaml"]))
