@@ -88,11 +88,12 @@ class OctoMapExport:
             return
         while self._pending and self._pending[0].t_ns <= newer.t_ns:
             scan = self._pending.popleft()
+            exact = next((p for p in (newer, older) if p is not None and p.t_ns == scan.t_ns), None)
+            if exact is not None:  # a pose taken with the scan: no interpolation needed
+                self._insert(scan, exact.matrix(), exact.child_frame_id)
+                continue
             if older is None or scan.t_ns < older.t_ns:
-                if scan.t_ns == newer.t_ns:
-                    self._insert(scan, newer.matrix(), newer.child_frame_id)
-                else:
-                    self.ctx.count("scans_without_pose")
+                self.ctx.count("scans_without_pose")
                 continue
             if (newer.t_ns - older.t_ns) / 1e9 > self.c.max_pose_gap_s:
                 self.ctx.count("scans_in_pose_gap")
