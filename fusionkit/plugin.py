@@ -60,6 +60,7 @@ BUILTIN_PLUGINS: Mapping[str, str] = {
     "octomap_export": "fusionkit.plugins.octomap_export",
     "hud_overlay": "fusionkit.plugins.hud_overlay",
     "pedometer": "fusionkit.plugins.pedometer",
+    "gps": "fusionkit.plugins.gps",
 }
 
 _DIST = "fusionkit"
