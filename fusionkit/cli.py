@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "fusionkit.commands.io",
     "fusionkit.commands.eval",
     "fusionkit.commands.maps",
+    "fusionkit.commands.sim",
 )
 
 

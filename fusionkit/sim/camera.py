@@ -204,7 +204,9 @@ class Renderer:
             return img  # less than a fifth of a pixel of motion: no visible blur
         du = np.asarray(cv2.resize(du, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
         dv = np.asarray(cv2.resize(dv, (w, h), interpolation=cv2.INTER_LINEAR), np.float32)
-        n = self.exposure.blur_samples
+        # enough warped copies that neighbours are at most ~1.5 px apart (no ghost edges), at most 48
+        span = 2.0 * max(float(np.abs(du).max()), float(np.abs(dv).max()))
+        n = int(min(48, max(self.exposure.blur_samples, np.ceil(span / 1.5))))
         acc = np.zeros_like(img)
         for k in range(n):
             # the exposure runs from the mirror of the end pose (-1) through the middle (0) to the end (+1)

@@ -240,13 +240,17 @@ class TrailScene:
         return h
 
     def height_grad(self, x: NDArray[np.floating], y: NDArray[np.floating]) -> tuple[NDArray[np.floating], ...]:
+        """Height and its gradient (dh/dx, dh/dy) at (x, y)."""
+        h = np.zeros_like(x)
         gx = np.zeros_like(x)
         gy = np.zeros_like(x)
         for (kx, ky), ph, a in zip(self._k, self._ph, self._amp, strict=True):
-            c = a * np.cos(kx * x + ky * y + ph)
-            gx = gx + kx * c
-            gy = gy + ky * c
-        return gx, gy
+            arg = kx * x + ky * y + ph
+            h += a * np.sin(arg)
+            c = a * np.cos(arg)
+            gx += kx * c
+            gy += ky * c
+        return h, gx, gy
 
     def intersect(self, origin: NDArray[np.float64], D: F32) -> Hit:
         o = np.asarray(origin, np.float64)
@@ -260,11 +264,11 @@ class TrailScene:
         if len(idx):
             d = Dd[idx]
             tg = (self.height(np.array([o[0]]), np.array([o[1]]))[0] - o[2]) / d[:, 2]
-            for _ in range(6):
+            for _ in range(4):
                 x = o[0] + tg * d[:, 0]
                 y = o[1] + tg * d[:, 1]
-                gx, gy = self.height_grad(x, y)
-                f = o[2] + tg * d[:, 2] - self.height(x, y)
+                h, gx, gy = self.height_grad(x, y)
+                f = o[2] + tg * d[:, 2] - h
                 df = d[:, 2] - gx * d[:, 0] - gy * d[:, 1]
                 tg = tg - f / np.minimum(df, -1e-3)
             ok = (tg > 0) & (tg < self.max_range_m)
@@ -273,15 +277,22 @@ class TrailScene:
         # trunks: |o_xy + t d_xy - c|^2 = r^2
         dxy = Dd[:, :2]
         a = np.einsum("ij,ij->i", dxy, dxy)
+        # rays sorted by azimuth: the rays that can meet a trunk are one or two slices of this order
         az = np.arctan2(dxy[:, 1], dxy[:, 0])
+        order = np.argsort(az, kind="stable")
+        az_sorted = az[order]
         for i, (c, r) in enumerate(zip(self.tree_xy, self.tree_r, strict=True)):
             rel = o[:2] - c
             dist = float(np.hypot(*rel))
             if dist <= r or dist > self.max_range_m:
                 continue
             half = np.arcsin(min(1.0, r / dist)) + 1e-3
-            caz = np.arctan2(-rel[1], -rel[0])
-            cand = np.nonzero(np.abs(np.angle(np.exp(1j * (az - caz)))) < half)[0]
+            caz = float(np.arctan2(-rel[1], -rel[0]))
+            parts = []
+            for lo_az, hi_az in _azimuth_ranges(caz - half, caz + half):
+                i0, i1 = np.searchsorted(az_sorted, [lo_az, hi_az])
+                parts.append(order[i0:i1])
+            cand = np.concatenate(parts)
             if not len(cand):
                 continue
             dd = dxy[cand]
@@ -325,7 +336,16 @@ class TrailScene:
         return g
 
 
-def trail_scene(seed: int = 0, *, length_m: float = 60.0, spacing_m: float = 3.0,
+def _azimuth_ranges(lo: float, hi: float) -> list[tuple[float, float]]:
+    """``[lo, hi]`` as ranges within ``[-pi, pi]`` (split where it wraps)."""
+    if lo < -np.pi:
+        return [(lo + 2 * np.pi, np.pi), (-np.pi, hi)]
+    if hi > np.pi:
+        return [(lo, np.pi), (-np.pi, hi - 2 * np.pi)]
+    return [(lo, hi)]
+
+
+def trail_scene(seed: int = 0, *, length_m: float = 60.0, spacing_m: float = 2.0,
                 trail_half_width_m: float = 1.5) -> TrailScene:
     """A straight trail along +x through woods: trunks on both sides, none on the trail itself."""
     rng = np.random.default_rng(seed + 5)
@@ -333,7 +353,7 @@ def trail_scene(seed: int = 0, *, length_m: float = 60.0, spacing_m: float = 3.0
     x = -10.0
     while x < length_m + 10.0:
         for side in (-1, 1):
-            y = side * (trail_half_width_m + 0.5 + rng.exponential(2.5))
+            y = side * (trail_half_width_m + 0.5 + rng.exponential(4.0))
             trees.append(Tree(float(x + rng.uniform(-1, 1)), float(y), float(rng.uniform(0.12, 0.35))))
         x += spacing_m * rng.uniform(0.6, 1.4)
     return TrailScene(trees, seed)
