@@ -147,3 +147,25 @@ def test_not_an_euroc_folder(tmp_path: Path) -> None:
     with pytest.raises(InputError, match=r"truth_file 'gt\.csv': no such file"):
         (tmp_path / "mav0").mkdir()
         EurocReader(str(tmp_path), EurocConfig(truth_file="gt.csv"))
+
+
+def test_standard_truth_folder_and_leica(euroc_copy: Path, shared_data) -> None:  # type: ignore[no-untyped-def]
+    mav0 = euroc_copy / "mav0"
+    gt_rows = (shared_data("euroc_v101_micro") / TRUTH).read_text().splitlines()[:11]
+    (mav0 / "state_groundtruth_estimate0" / "data.csv").write_text("\n".join(gt_rows) + "\n")
+    (mav0 / "leica0").mkdir()
+    (mav0 / "leica0" / "sensor.yaml").write_text("sensor_type: position\nT_BS:\n  cols: 4\n  rows: 4\n"
+                                                 "  data: [1, 0, 0, 0.1, 0, 1, 0, 0, 0, 0, 1, -0.05, 0, 0, 0, 1]\n")
+    (mav0 / "leica0" / "data.csv").write_text("#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m]\n"
+                                              "1403715273262142976,4.6,-1.7,1.4\n1403715273312142976,4.7,-1.7,1.4\n")
+    r = EurocReader(str(euroc_copy), EurocConfig())
+    st = r.streams()
+    assert st["truth"].is_truth and st["truth"].count == 10
+    assert st["leica0"].is_truth and st["leica0"].count == 2
+    truth = list(r.iter_stream("truth"))
+    assert truth[0].t_ns == int(gt_rows[1].split(",")[0])
+    leica = list(r.iter_stream("leica0"))
+    assert isinstance(leica[1], PoseEstimate) and leica[1].status == "position_only"
+    np.testing.assert_array_equal(leica[1].p_m, [4.7, -1.7, 1.4])
+    assert leica[1].covariance is not None and np.isinf(leica[1].covariance[3, 3])
+    assert dict(((p, c), T[0, 3]) for p, c, T in r.frames())[("base_link", "leica0")] == 0.1
