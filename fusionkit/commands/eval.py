@@ -19,6 +19,7 @@ def register(sub: Any) -> None:
                                  "with ground truth (default: the --est run directory's truth.tum)")
     p.add_argument("--est-format", help="estimate file format (tum, kitti, euroc, bag, ...; default: guessed)")
     p.add_argument("--ref-format", help="reference file format (default: guessed)")
+    p.add_argument("--times", help="KITTI pose files: times.txt (seconds per line) for both trajectories")
     p.add_argument("--est-topic", help="bags: the estimate's pose topic (default: the only pose topic)")
     p.add_argument("--ref-topic", help="bags: the reference's pose topic (default: the only pose topic, or the "
                                        "recording's ground truth)")
@@ -100,7 +101,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from fusionkit.eval.report import eval_rows, write_eval_report
     from fusionkit.eval.sources import load_covariance, load_estimate, load_reference
 
-    est, est_name = load_estimate(args.est, args.est_format, args.est_topic)
+    est, est_name = load_estimate(args.est, args.est_format, args.est_topic, args.times)
     est_dir = Path(args.est) if Path(args.est).is_dir() else None
     if args.ref is None:
         if est_dir is None:
@@ -108,7 +109,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         ref_arg = args.est
     else:
         ref_arg = args.ref
-    ref, ref_name = load_reference(ref_arg, args.ref_format, args.ref_topic)
+    ref, ref_name = load_reference(ref_arg, args.ref_format, args.ref_topic, args.times)
     deltas = tuple(parse_delta(d) for d in (args.rpe or ["1s"]))
     if args.max_diff < 0:
         raise InputError(f"--max-diff: expected a time >= 0 s, got {args.max_diff!r}")

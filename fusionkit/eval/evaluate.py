@@ -66,6 +66,7 @@ class EvalResult:
     sim3_scale: float | None
     nees_pos: NDArray[np.float64] | None = None
     nees_rot: NDArray[np.float64] | None = None
+    nees_dof: int = 3  # of the position NEES (3, or 2 in planar mode)
     notes: list[str] = field(default_factory=list)
     names: dict[str, str] = field(default_factory=dict)
 
@@ -108,7 +109,7 @@ class EvalResult:
             "notes": self.notes,
         }
         if self.nees_pos is not None:
-            out["nees_pos"] = Stats.of(self.nees_pos).as_dict()
+            out["nees_pos"] = {**Stats.of(self.nees_pos).as_dict(), "dof": self.nees_dof}
         if self.nees_rot is not None:
             out["nees_rot"] = Stats.of(self.nees_rot).as_dict()
         return out
@@ -175,7 +176,17 @@ def evaluate(est: Trajectory, ref: Trajectory, options: EvalOptions | None = Non
         if len(C) != len(est) or C.shape[1:] not in ((3, 3), (6, 6)):
             raise InputError(f"covariance: expected {len(est)} matrices of 3x3 or 6x6, got shape {C.shape}")
         order = np.argsort(est.t_ns, kind="stable")
-        res.nees_pos, res.nees_rot = nees(Ea, Rm, C[order][ie], S)
+        C = C[order][ie]
+        if o.planar:  # x, y only (2 DoF); the projected orientation has no covariance to match
+            C2 = C[:, :2, :2]
+            e = Ea.p[:, :2] - Rm.p[:, :2]
+            Rz = S.R[:2, :2]
+            C2 = (S.s**2) * (Rz @ C2 @ Rz.T)
+            res.nees_pos = np.einsum("ni,ni->n", e, np.linalg.solve(C2, e[..., None])[..., 0])
+            res.nees_dof = 2
+            notes.append("NEES: planar mode, position x, y only (2 DoF)")
+        else:
+            res.nees_pos, res.nees_rot = nees(Ea, Rm, C, S)
     else:
         notes.append("NEES: skipped, the estimate has no covariance (TUM/KITTI files carry none; "
                      "pass --cov FILE)")

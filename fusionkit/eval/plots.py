@@ -91,11 +91,12 @@ def eval_plots(res: Any, out: Path, prefix: str = "eval") -> dict[str, Path]:
     if res.nees_pos is not None:
         def nees() -> Any:
             fig, ax = figure(size=(9.0, 4.0))
-            ax.semilogy(t, res.nees_pos, "-", lw=0.8, label="position NEES (3 DoF)")
+            dof = res.nees_dof
+            ax.semilogy(t, res.nees_pos, "-", lw=0.8, label=f"position NEES ({dof} DoF)")
             if res.nees_rot is not None:
                 ax.semilogy(t, res.nees_rot, "-", lw=0.8, label="orientation NEES (3 DoF)")
-            lo, hi = chi2.ppf([0.025, 0.975], 3)
-            ax.axhline(3.0, color="k", lw=0.8, label="expected (3)")
+            lo, hi = chi2.ppf([0.025, 0.975], dof)
+            ax.axhline(dof, color="k", lw=0.8, label=f"expected ({dof})")
             ax.axhspan(lo, hi, color="tab:green", alpha=0.15, label="95% band of one sample")
             ax.set_xlabel("time since truth start [s]")
             ax.set_ylabel("NEES")

@@ -44,7 +44,7 @@ def eval_rows(res: EvalResult) -> list[tuple[str, str]]:
     if res.nees_pos is not None:
         import numpy as np
 
-        rows.append(("mean position NEES (3 expected)", _f(float(np.mean(res.nees_pos)))))
+        rows.append((f"mean position NEES ({res.nees_dof} expected)", _f(float(np.mean(res.nees_pos)))))
         if res.nees_rot is not None:
             rows.append(("mean orientation NEES (3 expected)", _f(float(np.mean(res.nees_rot)))))
     return rows

@@ -49,25 +49,28 @@ def _is_run_dir(path: Path) -> bool:
     return path.is_dir() and (path / "trajectory.tum").is_file()
 
 
-def load_estimate(arg: str, fmt: str | None = None, topic: str | None = None) -> tuple[Trajectory, str]:
+def load_estimate(arg: str, fmt: str | None = None, topic: str | None = None,
+                  times: str | None = None) -> tuple[Trajectory, str]:
     """The estimate named by ``arg`` (a file or a run directory) and a name for reports.
 
-    ``topic``: for bags, the pose topic (default: the only one)."""
+    ``topic``: for bags, the pose topic (default: the only one); ``times``: for KITTI pose files, a
+    ``times.txt`` (else the frame index is the time)."""
     path = Path(arg)
     if _is_run_dir(path):
         return read_trajectory(path / "trajectory.tum", "tum"), str(path / "trajectory.tum")
     if not path.exists():
         raise InputError(f"{arg}: no such file or run directory")
-    return read_trajectory(path, fmt, topic=topic), str(path) + (f":{topic}" if topic else "")
+    return read_trajectory(path, fmt, topic=topic, times=times), str(path) + (f":{topic}" if topic else "")
 
 
-def load_reference(arg: str, fmt: str | None = None, topic: str | None = None) -> tuple[Trajectory, str]:
+def load_reference(arg: str, fmt: str | None = None, topic: str | None = None,
+                   times: str | None = None) -> tuple[Trajectory, str]:
     """The reference named by ``arg``: a trajectory file, a run directory with truth, or a recording."""
     path = Path(arg)
     if path.is_dir() and (path / "truth.tum").is_file():
         return read_trajectory(path / "truth.tum", "tum"), str(path / "truth.tum")
     if path.is_file() and (topic is not None or fmt is not None or path.suffix.lower() not in (".bag", ".mcap")):
-        return read_trajectory(path, fmt, topic=topic), str(path) + (f":{topic}" if topic else "")
+        return read_trajectory(path, fmt, topic=topic, times=times), str(path) + (f":{topic}" if topic else "")
     if _is_run_dir(path):
         raise InputError(f"{arg}: run directory has no truth.tum (the recording had no ground truth); "
                          "pass --ref FILE")

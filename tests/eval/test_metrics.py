@@ -180,6 +180,9 @@ def test_nees_is_three_for_consistent_covariance(circle: Any) -> None:
     # an overconfident filter (covariance 4x too small) shows NEES about 4x too large
     bad = evaluate(est, ref, EvalOptions(align="none", deltas=()), covariance=C / 4)
     assert np.mean(bad.nees_pos) == pytest.approx(12.0, rel=0.05)
+    flat = evaluate(est, ref, EvalOptions(align="none", planar=True, deltas=()), covariance=C)
+    assert flat.nees_dof == 2 and flat.nees_rot is None
+    assert np.mean(flat.nees_pos) == pytest.approx(2.0, rel=0.05)
 
 
 def test_nees_skipped_with_a_note_without_covariance(circle: Any) -> None:
