@@ -48,11 +48,11 @@ def stamp_ns(stamp: Any) -> int:
 
 
 def _vec(v: Any) -> NDArray[np.float64]:
-    return np.array([v.x, v.y, v.z], dtype=float)
+    return np.array((v.x, v.y, v.z), dtype=np.float64)
 
 
 def _quat(q: Any) -> NDArray[np.float64]:
-    return np.array([q.x, q.y, q.z, q.w], dtype=float)
+    return np.array((q.x, q.y, q.z, q.w), dtype=np.float64)
 
 
 def transform_matrix(tf: Any) -> NDArray[np.float64]:
@@ -71,13 +71,14 @@ def _cov6(c: Any) -> NDArray[np.float64] | None:
 
 
 def imu(msg: Any, t_ns: int, ctx: ConvertContext) -> Record:
+    # this runs for every IMU message: attribute reads and tuple-built arrays keep it cheap
+    w, a, o = msg.angular_velocity, msg.linear_acceleration, msg.orientation
     orient = None
-    if float(msg.orientation_covariance[0]) != -1.0:  # REP-145: -1 means no orientation estimate
-        o = msg.orientation
-        if o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w > 1e-12:  # all zeros: no estimate either
-            orient = np.array([o.x, o.y, o.z, o.w], dtype=float)
-    return ImuSample(t_ns, _vec(msg.angular_velocity), _vec(msg.linear_acceleration), frame(msg.header.frame_id),
-                     orient)
+    # REP-145: covariance[0] == -1 means no orientation estimate; all zeros means none either
+    if msg.orientation_covariance[0] != -1.0 and (o.x or o.y or o.z or o.w):
+        orient = np.array((o.x, o.y, o.z, o.w), dtype=np.float64)
+    return ImuSample(t_ns, np.array((w.x, w.y, w.z), dtype=np.float64), np.array((a.x, a.y, a.z), dtype=np.float64),
+                     frame(msg.header.frame_id), orient)
 
 
 def odometry(msg: Any, t_ns: int, ctx: ConvertContext) -> Record:
