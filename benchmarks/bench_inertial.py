@@ -18,6 +18,9 @@ Pedometer (the Oxford user1 hand walk, 19405 samples, or a synthetic walk):
 * ours, detector on arrays (blocks of 64 and 4096), and the node per record.
 
 Each figure is the best of 3 repetitions; ratios are against the baseline of the same table.
+
+``--accuracy PLOT.png`` prints the accuracy figures of issue 6 instead (simulated drift standing
+and walking, EuRoC tilt and yaw drift, Oxford step-count errors) and saves a drift-over-time plot.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import contextlib
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 from scipy import signal
@@ -173,5 +177,87 @@ def main() -> None:
     print(f"\nsteps: ours {detector_run(t_ns, a, 64)}, find_peaks baseline {baseline_find_peaks(t_ns, a)}")
 
 
+def accuracy(plot_path: str) -> None:
+    """The figures the tests assert on, printed with their values, and the drift plot."""
+    import sys
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "plugins" / "imu_deadreckoning"))
+    import test_deadreckoning as dr_tests
+
+    m, t_ns, g, f = dr_tests.sim_imu(32.0, still_s=40.0)
+    for label, kw in (("ZUPT on", {}), ("ZUPT off", {"zupt": False, "rebias_while_still": False})):
+        _, err = dr_tests.drift(m, dr_tests.run_node(t_ns, g, f, **kw)[0])
+        print(f"sim standing 2 s + 30 s, {label}: max drift {err.max():.4f} m, final {err[-1]:.4f} m")
+    m, t_ns, g, f = dr_tests.sim_imu(27.0, still_s=2.0)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    variants = (("defaults (tilt tau 60 s, ZUPT on)", {}),
+                ("gyro-only attitude in motion", {"tilt_time_constant_s": 1e9}),
+                ("tilt tau 10 s (the EuRoC setting)", {"tilt_time_constant_s": 10.0}))
+    for label, kw in variants:
+        ts, err = dr_tests.drift(m, dr_tests.run_node(t_ns, g, f, **kw)[0])
+        print(f"sim walk 25 s after 2 s still, {label}: drift at 25 s walking {err[-1]:.2f} m "
+              f"(at 12.5 s: {err[np.searchsorted(ts, 14.5)]:.2f} m)")
+        ax.plot(ts - 2.0, err, label=label)
+    ax.plot([0, 25], [0, 5.8], "k--", lw=1, label="2016 study: 5.8 m in 25 s (back-and-forth)")
+    ax.set_xlabel("time since the walk started, s")
+    ax.set_ylabel("position error, m")
+    ax.set_title("IMU dead reckoning on the simulated helmet walk (ADIS16448-class noise and biases)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(plot_path, dpi=120)
+    print(f"plot: {plot_path}")
+
+    root = shared_data_root()
+    eu = root / "euroc_v101_micro"
+    if eu.exists():
+        from scipy.spatial.transform import Rotation
+
+        imu = np.loadtxt(eu / "mav0/imu0/data.csv", delimiter=",", comments="#")
+        gt = np.loadtxt(eu / "groundtruth_openvins/V1_01_easy.csv", delimiter=",", comments="#")
+        for label, kw in (("configs/imu_only.yaml settings", {"init_static_samples": 800,
+                                                               "still_accel_std_m_s2": 0.4,
+                                                               "tilt_time_constant_s": 10.0}),
+                          ("plugin defaults", {})):
+            poses = [p for p in dr_tests.run_node(imu[:, 0].astype(np.int64), imu[:, 1:4], imu[:, 4:7], **kw)[0]
+                     if p.status == "ok"]
+            t = np.array([p.t_ns for p in poses])
+            j = np.clip(np.searchsorted(gt[:, 0], t), 1, len(gt) - 1)
+            j = np.where(np.abs(gt[j - 1, 0] - t) < np.abs(gt[j, 0] - t), j - 1, j)
+            sel = np.abs(gt[j, 0] - t) < 5e6
+            Rt = Rotation.from_quat(gt[j[sel]][:, [5, 6, 7, 4]])
+            Re = Rotation.from_quat(np.array([p.quat_xyzw for p in poses])[sel])
+            ut, ue = Rt.inv().apply([0, 0, 1]), Re.inv().apply([0, 0, 1])
+            tilt = np.degrees(np.arccos(np.clip((ut * ue).sum(axis=1), -1, 1)))
+            M = Re * Rt.inv()
+            yaw = np.degrees((M[0].inv() * M).as_rotvec()[:, 2])
+            print(f"EuRoC V1_01, {label}: tilt (roll+pitch) RMS {np.sqrt(np.mean(tilt**2)):.2f} deg, "
+                  f"max {tilt.max():.2f} deg over {len(tilt)} truth states; yaw drift at the end "
+                  f"{yaw[-1]:+.2f} deg, RMS {np.sqrt(np.mean(yaw**2)):.2f} deg")
+    ox = root / "oxford_step_counter" / "validation"
+    if ox.exists():
+        errs = []
+        for fpath in sorted(ox.glob("user1_*.csv")):
+            d = np.loadtxt(fpath, delimiter=",")
+            d = d[1:] if d[0, 0] == 0 else d
+            n = detector_run(d[:, 0].astype(np.int64), d[:, 1:4], 64)
+            truth, app = int(d[-1, 5]), int(d[-1, 4])
+            errs.append(100.0 * (n - truth) / truth)
+            print(f"Oxford {fpath.name.split('_')[1]:12s}: ours {n}, truth {truth} ({errs[-1]:+.2f} %), "
+                  f"the app's algorithm {app} ({100.0 * (app - truth) / truth:+.2f} %)")
+        a = np.abs(errs)
+        print(f"Oxford: mean |error| {a.mean():.2f} %, worst {a.max():.2f} %")
+
+
 if __name__ == "__main__":
-    main()
+    import sys
+
+    if len(sys.argv) == 3 and sys.argv[1] == "--accuracy":
+        accuracy(sys.argv[2])
+    else:
+        main()
