@@ -21,6 +21,7 @@ rays) and open3d's ``VoxelGrid.create_from_point_cloud`` (occupied only, no prob
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 import time
@@ -152,6 +153,35 @@ def bench_hud() -> None:
           f"median {np.median(pn):.2f} ms; naive / ours = {np.median(pn / po):.1f}x (median of per-pose ratios)")
 
 
+def bench_geb079() -> None:
+    """The same update on OctoMap's real geb079.bt (a building, 0.08 m), when ../shared/data has it."""
+    from fusionkit.testing.pytest_plugin import shared_data_root
+
+    path = shared_data_root() / "octomap_samples" / "geb079.bt"
+    if not path.exists():
+        print(f"geb079: skipped ({path.name} not found under ../shared/data)")
+        return
+    t0 = time.perf_counter()
+    leaves = extract_leaves(read_octree(path))
+    pyramid = build_pyramid(leaves)
+    t_load = time.perf_counter() - t0
+    display = DisplayModel.from_fov(1280, 720, 60.0)
+    hud = HudModel(display, HudSettings(budget=BUDGET), pyramid=pyramid)
+    rng = np.random.default_rng(2)
+    occ = leaves.occupied
+    centers, sizes = leaves.centers_m[occ], leaves.size_m[occ]
+    po, pn = [], []
+    for _ in range(30):
+        R = Rotation.from_euler("ZY", [rng.uniform(-np.pi, np.pi), rng.uniform(-0.2, 0.2)]).as_matrix()
+        T = se3(R @ R_BODY_OPTICAL, [rng.uniform(-6, 29), rng.uniform(-6, 6), 1.2])
+        po.append(timed(lambda T=T: hud.update(T)))
+        pn.append(timed(lambda T=T: naive_update(centers, sizes, display, T)))
+    po_ms, pn_ms = np.array(po) * 1e3, np.array(pn) * 1e3
+    print(f"geb079.bt ({len(leaves)} leaves, {int(occ.sum())} occupied): load + pyramid {t_load:.2f} s; update "
+          f"median {np.median(po_ms):.2f} ms (p95 {np.percentile(po_ms, 95):.2f}), naive median {np.median(pn_ms):.2f} "
+          f"ms; naive / ours = {np.median(pn_ms / po_ms):.1f}x (30 poses inside the building)")
+
+
 def bench_insert() -> None:
     import open3d as o3d
 
@@ -196,7 +226,9 @@ def bench_insert() -> None:
 
 
 def main() -> None:
+    print(f"load average at start: {os.getloadavg()[0]:.1f} (2-core machine shared with other work)")
     bench_hud()
+    bench_geb079()
     bench_insert()
 
 
