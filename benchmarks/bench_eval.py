@@ -4,7 +4,8 @@ Each case reads both files, associates them (max 0.01 s), aligns (SE(3) Umeyama)
 translation ATE and the 1-frame RPE (translation), as ``evo_ape tum REF EST -a`` / ``evo_rpe`` do.
 Cases: the 20,957-pose ground truth against the 2,893-pose ORB-SLAM estimate, and against itself
 (20,957 matched poses).  Library calls run in this process (best of N); the command lines run as
-subprocesses (best of 3), ``fusionkit eval --no-plots`` against ``evo_ape`` + ``evo_rpe``.
+subprocesses (best of 3), ``fusionkit eval --no-plots`` (ATE and RPE in one process) against
+``evo_ape`` + ``evo_rpe``, and against ``evo_ape`` alone (ATE only).
 """
 
 from __future__ import annotations
@@ -84,8 +85,9 @@ def main() -> None:
 
             c_ours = best_of(lambda: run_all([fk], env, tmp), 3)  # noqa: B023 (called right here)
             c_evo = best_of(lambda: run_all(ev, env, tmp), 3)  # noqa: B023
+            c_ape = best_of(lambda: run_all(ev[:1], env, tmp), 3)  # noqa: B023
         print(f"  command  {name}: ours {c_ours:6.3f} s, evo_ape+evo_rpe {c_evo:6.3f} s, "
-              f"ratio {c_ours / c_evo:.2f}")
+              f"ratio {c_ours / c_evo:.2f}; evo_ape alone {c_ape:6.3f} s, ratio {c_ours / c_ape:.2f}")
 
 
 if __name__ == "__main__":
