@@ -203,10 +203,11 @@ def accuracy(plot_path: str) -> None:
         print(f"sim walk 25 s after 2 s still, {label}: drift at 25 s walking {err[-1]:.2f} m "
               f"(at 12.5 s: {err[np.searchsorted(ts, 14.5)]:.2f} m)")
         ax.plot(ts - 2.0, err, label=label)
-    ax.plot([0, 25], [0, 5.8], "k--", lw=1, label="2016 study: 5.8 m in 25 s (back-and-forth)")
+    ax.plot([25], [5.8], "kx", ms=8, label="2016 study: 5.8 m after 25 s back-and-forth")
+    ax.plot([25], [0.6], "k+", ms=10, label="2016 study: 0.6 m after 25 s rotating in place")
     ax.set_xlabel("time since the walk started, s")
     ax.set_ylabel("position error, m")
-    ax.set_title("IMU dead reckoning on the simulated helmet walk (ADIS16448-class noise and biases)")
+    ax.set_title("Dead reckoning, simulated helmet walk (ADIS16448-class noise, biases)", fontsize=10)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
