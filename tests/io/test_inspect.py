@@ -41,15 +41,14 @@ def test_inspect_euroc(shared_data, capsys) -> None:  # type: ignore[no-untyped-
 
 
 def test_inspect_ros1_bags(shared_data, capsys) -> None:  # type: ignore[no-untyped-def]
-    for bag in (shared_data("robot_localization_bags") / "test1.bag", shared_data("evo_test_data") / "ROS_example.bag"):
-        info = _inspect(capsys, str(bag))
-        assert info["reader"] == "rosbag"
-        counts = _bag_counts(bag)
-        streams = {k: v["count"] for k, v in info["streams"].items() if not k.endswith(".twist")}
-        assert streams == dict(counts)
-        if bag.name == "test1.bag":
-            s = info["streams"]
-    # test1.bag: SOURCE.md's figures
+    bag = shared_data("robot_localization_bags") / "test1.bag"  # (ROS_example.bag: tests/plugins/rosbag)
+    info = _inspect(capsys, str(bag))
+    assert info["reader"] == "rosbag"
+    counts = _bag_counts(bag)
+    s = info["streams"]
+    assert {k: v["count"] for k, v in s.items() if not k.endswith(".twist")} == dict(counts)
+    assert s["/husky_velocity_controller/odom.twist"]["count"] == counts["/husky_velocity_controller/odom"]
+    # SOURCE.md's figures
     assert (s["/imu/data"]["type"], s["/fix"]["type"], s["/husky_velocity_controller/odom"]["type"]) == (
         "imu", "gps", "pose")
     assert s["/imu/data"]["rate_hz"] == pytest.approx(30, rel=0.05)
