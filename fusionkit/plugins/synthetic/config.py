@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from pydantic import Field
 
 from fusionkit.core.config import StrictModel
@@ -18,3 +20,9 @@ class SyntheticConfig(StrictModel):
     gyro_bias_rad_s: tuple[float, float, float] = Field((0.0, 0.0, 0.0), description="Constant gyro bias, rad/s")
     accel_bias_m_s2: tuple[float, float, float] = Field((0.0, 0.0, 0.0),
                                                         description="Constant accelerometer bias, m/s^2")
+    sim: dict[str, Any] = Field(default_factory=dict,
+                                description="synthetic:room / synthetic:trail only: simulator settings "
+                                            "(fusionkit.sim.SimConfig keys, dotted for sections, e.g. "
+                                            "{pattern: square_cw, imu.rate_hz: 400}); seconds, still_s and "
+                                            "seed above apply too. The imu_*/gyro_*/accel_* keys above are "
+                                            "for synthetic:walk only")

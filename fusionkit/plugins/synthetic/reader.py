@@ -1,7 +1,12 @@
-"""A recording that is computed, not read: IMU and truth of :func:`fusionkit.sim.helmet_walk`.
+"""A recording that is computed, not read.
 
-Sources look like ``synthetic:walk`` or ``synthetic:walk?seconds=10&seed=3`` (query keys override
-the reader's params).  Streams: ``imu`` (ImuSample), ``truth`` (PoseEstimate, marked as truth).
+* ``synthetic:walk`` (``?seconds=10&seed=3``: query keys override the reader's params): IMU and truth
+  of :func:`fusionkit.sim.helmet_walk`.  Streams: ``imu`` (ImuSample), ``truth`` (PoseEstimate, truth).
+* ``synthetic:room`` and ``synthetic:trail`` (``?pattern=square_cw&mode=cart&imu.rate_hz=400``: query
+  keys are :class:`fusionkit.sim.SimConfig` settings, values read as YAML): the full simulated helmet
+  rig of :func:`fusionkit.sim.simulate`, streamed on the fly (camera frames are ray cast as they are
+  reached).  Streams: ``imu``, ``cam0``, ``truth`` (truth), ``ins``, ``mocap`` (truth, room),
+  ``scan`` and ``gps`` (trail); times start at 0.
 """
 
 from __future__ import annotations
@@ -16,9 +21,10 @@ from fusionkit.core.node import StreamInfo
 from fusionkit.core.types import ImuSample, PoseEstimate, Record
 from fusionkit.errors import InputError
 from fusionkit.plugins.synthetic.config import SyntheticConfig
+from fusionkit.plugins.synthetic.simsource import SimSource
 from fusionkit.sim.motion import Motion, helmet_walk
 
-SCENARIOS = ("walk",)
+SCENARIOS = ("walk", "room", "trail")
 
 
 class SyntheticReader:
@@ -37,6 +43,11 @@ class SyntheticReader:
         if scenario not in SCENARIOS:
             raise InputError(f"{source}: unknown synthetic scenario {scenario!r}; expected one of {SCENARIOS}")
         overrides: dict[str, Any] = dict(parse_qsl(query))
+        self.sim: SimSource | None = None
+        if scenario != "walk":
+            self.config = config
+            self.sim = SimSource(source, scenario, config, overrides)
+            return
         try:
             self.config = SyntheticConfig.model_validate({**config.model_dump(), **overrides})
         except Exception as exc:
@@ -47,6 +58,8 @@ class SyntheticReader:
         self._n_truth = int(np.floor(c.seconds * c.truth_rate_hz)) + 1
 
     def streams(self) -> Mapping[str, StreamInfo]:
+        if self.sim is not None:
+            return self.sim.streams()
         return {
             "imu": StreamInfo("imu", "imu", self._n_imu, "imu", description="helmet IMU"),
             "truth": StreamInfo("truth", "pose", self._n_truth, "base_link", is_truth=True,
@@ -54,12 +67,18 @@ class SyntheticReader:
         }
 
     def span_ns(self) -> tuple[int, int]:
+        if self.sim is not None:
+            return self.sim.span_ns()
         return 0, round(self.config.seconds * 1e9)
 
     def frames(self) -> list[tuple[str, str, Any]]:
+        if self.sim is not None:
+            return self.sim.frames()
         return [("base_link", "imu", np.eye(4))]
 
     def iter_stream(self, name: str) -> Iterator[Record]:
+        if self.sim is not None:
+            return self.sim.iter_stream(name)
         if name == "imu":
             return self._imu()
         if name == "truth":
