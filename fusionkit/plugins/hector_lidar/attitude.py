@@ -3,7 +3,8 @@
 A scanner on a walking head or on a slope is not level: its beams sweep a tilted plane, and matching
 their raw (x, y) against a level map bends the map.  Each beam end point is rotated by the body's tilt
 ``R_tilt = R_world_body`` with its yaw removed, the horizontal part is kept, and a point that drops
-below the ground (``z < -(sensor_height - ground_margin)``) is discarded: that beam hit the floor.
+below the ground (``z < -(sensor_height - ground_margin)``) is discarded: that beam hit the floor
+(likewise, optionally, one above ``max_height`` that hit a ceiling).
 
 ``TiltFilter`` estimates roll and pitch from raw gyro + accelerometer samples when the IMU gives no
 attitude of its own (a Mahony-style complementary filter on the gravity direction).
@@ -29,12 +30,18 @@ def tilt_only(R_world_body: FloatArray) -> FloatArray:
 
 
 def level_points(pts_body: FloatArray, R_tilt: FloatArray | None, sensor_height_m: float,
-                 ground_margin_m: float) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """Project body-frame points (N, 3) into the level plane; return ``(xy (M, 2), kept mask (N,))``."""
+                 ground_margin_m: float, max_height_m: float | None = None) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Project body-frame points (N, 3) into the level plane; return ``(xy (M, 2), kept mask (N,))``.
+
+    Points below ``-(sensor_height_m - ground_margin_m)`` (the ground) and, if given, above
+    ``max_height_m`` (a ceiling), both relative to the scanner, are dropped.
+    """
     if R_tilt is None:
         return pts_body[:, :2].copy(), np.ones(len(pts_body), bool)
     p = pts_body @ R_tilt.T
     keep = p[:, 2] > -(sensor_height_m - ground_margin_m)
+    if max_height_m is not None:
+        keep &= p[:, 2] < max_height_m
     return p[keep, :2], keep
 
 

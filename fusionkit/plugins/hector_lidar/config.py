@@ -29,6 +29,12 @@ class HectorConfig(StrictModel):
     beams: int | None = Field(None, ge=1, description="Declared beam count; a scan with fewer ranges is "
                               "skipped (counted).  None: the first scan's count")
     # -- matching --------------------------------------------------------------------------------------
+    match_field: Literal["occupancy", "likelihood"] = Field(
+        "occupancy", description="What Gauss-Newton matches on: the occupancy probability (Hector) or a likelihood "
+                                 "field exp(-d^2 / 2 sigma^2) of the distance d to the nearest occupied cell (wider "
+                                 "basin, for sparse scans)")
+    likelihood_sigma_cells: float = Field(1.5, gt=0, description="Width of the likelihood field, cells of each "
+                                          "level")
     gn_iterations: int = Field(6, ge=1, le=50, description="Gauss-Newton iterations per map level")
     coarse_stride: int = Field(1, ge=1, le=4, description="Level l uses every coarse_stride**l-th point")
     search: Literal["always", "on_poor_match", "never"] = Field(
@@ -44,6 +50,8 @@ class HectorConfig(StrictModel):
                               "clipped to the coarsest)")
     search_blur_cells: float = Field(1.0, ge=0, description="Gaussian blur of the hit map the search scores, "
                                      "cells of its level")
+    search_candidates: int = Field(4, ge=1, le=20, description="Correlative search: Gauss-Newton runs from this "
+                                   "many distinct best poses; the best final match wins")
     search_motion_penalty: float = Field(0.02, ge=0, description="Search score lost per metre and radian away "
                                          "from the prediction (score is 0..1)")
     motion_model: Literal["constant_velocity", "static"] = Field(
@@ -59,6 +67,8 @@ class HectorConfig(StrictModel):
     sensor_height_m: float = Field(1.7, gt=0, description="Height of the scanner above the ground, metres")
     ground_margin_m: float = Field(0.2, ge=0, description="Points lower than sensor_height - ground_margin "
                                    "below the scanner hit the ground and are dropped, metres")
+    max_point_height_m: float | None = Field(None, gt=0, description="Levelled points higher than this above "
+                                             "the scanner hit a ceiling and are dropped, metres (None: keep)")
     imu_timeout_s: float = Field(0.2, gt=0, description="An IMU attitude older than this at scan time is not "
                                  "used (the scan is used unlevelled, counted), s")
     # -- output ----------------------------------------------------------------------------------------

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import ndimage
 
 __all__ = ["GridLevel", "MultiResGrid", "bilinear_with_gradient", "logit"]
 
@@ -71,6 +72,8 @@ class GridLevel:
         self.l_clamp = np.float32(l_clamp)
         self.grow_cells = max(int(np.ceil(grow_m / self.res)), 4)
         self._prob: NDArray[np.float32] | None = None
+        self._field: NDArray[np.float32] | None = None
+        self.field_sigma_cells = 0.0  # > 0: match on a likelihood field of this width instead
         self.updates = 0
 
     @property
@@ -81,6 +84,19 @@ class GridLevel:
     def to_cell(self, xy: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Continuous cell coordinates ``(u, v)`` of world points ``xy`` (N, 2)."""
         return (xy[:, 0] - self.origin[0]) / self.res - 0.5, (xy[:, 1] - self.origin[1]) / self.res - 0.5
+
+    def match_values(self) -> NDArray[np.float32]:
+        """What scan matching interpolates: the occupancy probability, or the likelihood field."""
+        if self.field_sigma_cells <= 0:
+            return self.prob()
+        if self._field is None:
+            occupied = self.logodds > 0
+            if occupied.any():
+                d = ndimage.distance_transform_edt(~occupied)
+                self._field = np.exp(-0.5 * (d / self.field_sigma_cells) ** 2).astype(np.float32)
+            else:
+                self._field = np.zeros(self.logodds.shape, np.float32)
+        return self._field
 
     def prob(self) -> NDArray[np.float32]:
         """Occupancy probability of every cell (cached until the next update)."""
@@ -101,6 +117,7 @@ class GridLevel:
             self.logodds = np.pad(self.logodds, ((pad_y0, pad_y1), (pad_x0, pad_x1)))
             self.origin = self.origin - np.array([pad_x0, pad_y0]) * self.res
             self._prob = None
+            self._field = None
 
     def integrate(self, origin_xy: FloatArray, end_xy: FloatArray, hit: NDArray[np.bool_]) -> None:
         """Update with rays from ``origin_xy`` (2,) to ``end_xy`` (N, 2).
@@ -130,6 +147,7 @@ class GridLevel:
         flat[free] = np.maximum(flat[free] + self.l_free, -self.l_clamp)
         flat[occ] = np.minimum(flat[occ] + self.l_occ, self.l_clamp)
         self._prob = None
+        self._field = None
         self.updates += 1
 
 
@@ -137,9 +155,11 @@ class MultiResGrid:
     """``levels`` grids, level 0 the finest, each coarser one twice the cell size of the one before."""
 
     def __init__(self, finest_resolution_m: float, levels: int, size_m: float, p_occ: float, p_free: float,
-                 l_clamp: float) -> None:
+                 l_clamp: float, field_sigma_cells: float = 0.0) -> None:
         self.levels = [GridLevel(finest_resolution_m * 2**i, size_m, logit(p_occ), logit(p_free), l_clamp)
                        for i in range(levels)]
+        for lvl in self.levels:
+            lvl.field_sigma_cells = field_sigma_cells
 
     def integrate(self, origin_xy: FloatArray, end_xy: FloatArray, hit: NDArray[np.bool_]) -> None:
         for lvl in self.levels:

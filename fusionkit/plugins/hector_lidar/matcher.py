@@ -47,7 +47,8 @@ def _gn_terms(level: GridLevel, xi: FloatArray, pts: FloatArray) -> tuple[FloatA
     """Residuals (1 - M), Jacobian rows dM/dxi (N, 3) and M at the end points."""
     w = transform_points(xi, pts)
     u, v = level.to_cell(w)
-    M, dMu, dMv = bilinear_with_gradient(level.prob(), u, v)
+    M, dMu, dMv = bilinear_with_gradient(level.match_values(), u, v,
+                                         0.5 if level.field_sigma_cells <= 0 else 0.0)
     gx = dMu / level.res
     gy = dMv / level.res
     c, s = np.cos(xi[2]), np.sin(xi[2])
@@ -116,6 +117,7 @@ class SearchResult:
     xi: FloatArray
     score: float  # mean hit-map value at the end points of the best pose, 0..1
     candidates: int
+    alternatives: tuple[FloatArray, ...] = ()  # the next best distinct poses, best first
 
 
 class HitMapCache:
@@ -141,13 +143,15 @@ class HitMapCache:
 
 def correlative_search(hits: NDArray[np.float32], level: GridLevel, xi0: FloatArray, pts: FloatArray,
                        window_m: float, window_rad: float, step_rad: float,
-                       motion_penalty: float = 0.0) -> SearchResult:
+                       motion_penalty: float = 0.0, alternatives: int = 0) -> SearchResult:
     """Score every pose in ``xi0 +- (window_m, window_m, window_rad)`` on ``level``'s cell lattice.
 
     :param hits: the blurred hit map of ``level`` (see :class:`HitMapCache`).
     :param step_rad: rotation step; translations step one cell of ``level``.
     :param motion_penalty: score subtracted per metre and per radian of distance from ``xi0`` (ties in
         corridors go to the pose nearest the prediction).
+    :param alternatives: also return up to this many next-best poses at rotations at least 5 degrees
+        from the ones already taken (seeds for Gauss-Newton to choose from).
     """
     ny, nx = hits.shape
     W = max(int(np.ceil(window_m / level.res)), 0)
@@ -159,12 +163,12 @@ def correlative_search(hits: NDArray[np.float32], level: GridLevel, xi0: FloatAr
     flat = padded.reshape(-1)
     pnx = nx + 2 * pad
     n = len(pts)
-    best = (-np.inf, 0.0, 0, 0)
     grid_off = (offs[:, None] * pnx + offs[None, :]).reshape(-1)  # row (dy) major, column dx
     dist = np.hypot(offs[:, None], offs[None, :]).reshape(-1) * level.res
-    for dth in dths:
-        th = xi0[2] + dth
-        w = transform_points(np.array([xi0[0], xi0[1], th]), pts)
+    best_per_rot = np.full(len(dths), -np.inf)
+    arg_per_rot = np.zeros(len(dths), np.intp)
+    for i, dth in enumerate(dths):
+        w = transform_points(np.array([xi0[0], xi0[1], xi0[2] + dth]), pts)
         u, v = level.to_cell(w)
         iu = np.rint(u).astype(np.intp) + pad
         iv = np.rint(v).astype(np.intp) + pad
@@ -176,11 +180,23 @@ def correlative_search(hits: NDArray[np.float32], level: GridLevel, xi0: FloatAr
         if motion_penalty > 0:
             scores = scores - motion_penalty * (dist + abs(dth))
         k = int(np.argmax(scores))
-        if scores[k] > best[0]:
-            best = (float(scores[k]), float(th), int(offs[k // len(offs)]), int(offs[k % len(offs)]))
-    score, th, dy, dx = best
-    if not np.isfinite(score):
+        best_per_rot[i] = scores[k]
+        arg_per_rot[i] = k
+    if not np.isfinite(best_per_rot).any():
         return SearchResult(np.asarray(xi0, dtype=np.float64).copy(), 0.0, 0)
-    # the search snapped points to cell centres: the translation offset is exact in cells
-    xi = np.array([xi0[0] + dx * level.res, xi0[1] + dy * level.res, th])
-    return SearchResult(xi, score, len(dths) * len(offs) ** 2)
+    # the best rotation, then the best of those that are local maxima over rotation far from it
+    order = np.argsort(-best_per_rot)
+    poses: list[FloatArray] = []
+    picked: list[int] = []
+    min_sep = max(int(np.ceil(np.deg2rad(5.0) / step_rad)), 1)
+    for i in order:
+        if not np.isfinite(best_per_rot[i]) or len(picked) >= max(alternatives, 0) + 1:
+            break
+        if any(abs(int(i) - j) < min_sep for j in picked):
+            continue
+        picked.append(int(i))
+        k = arg_per_rot[i]
+        dy, dx = offs[k // len(offs)], offs[k % len(offs)]
+        # the search snapped points to cell centres: the translation offset is exact in cells
+        poses.append(np.array([xi0[0] + dx * level.res, xi0[1] + dy * level.res, xi0[2] + dths[i]]))
+    return SearchResult(poses[0], float(best_per_rot[picked[0]]), len(dths) * len(offs) ** 2, tuple(poses[1:]))

@@ -161,9 +161,10 @@ class HectorLidar:
             R_tilt, usable = self._attitude(scan.t_ns)
             if not usable:
                 return
-            xy, _ = level_points(pts, R_tilt, self.c.sensor_height_m, self.c.ground_margin_m)
+            xy, _ = level_points(pts, R_tilt, self.c.sensor_height_m, self.c.ground_margin_m,
+                                 self.c.max_point_height_m)
             if R_tilt is not None:
-                self.ctx.count("points_dropped_ground", int(len(pts) - len(xy)))
+                self.ctx.count("points_dropped_ground_or_ceiling", int(len(pts) - len(xy)))
             if len(xy) < self.c.min_points:
                 self._skip("scans_skipped_too_few_points", f"{len(xy)} points left after levelling", scan.t_ns)
                 return

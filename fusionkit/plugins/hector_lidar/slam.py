@@ -60,7 +60,8 @@ class HectorSlam:
     def __init__(self, config: HectorConfig, initial_pose: FloatArray | None = None) -> None:
         self.c = config
         self.grid = MultiResGrid(config.resolution_m, config.levels, config.initial_size_m, config.p_occupied,
-                                 config.p_free, config.logodds_clamp)
+                                 config.p_free, config.logodds_clamp,
+                                 config.likelihood_sigma_cells if config.match_field == "likelihood" else 0.0)
         self.xi: FloatArray | None = None
         self.prev_xi: FloatArray | None = None
         self._map_xi: FloatArray | None = None
@@ -96,14 +97,8 @@ class HectorSlam:
         res = self._match(pred, pts)
         searched = False
         if c.search == "always" or (c.search == "on_poor_match" and res.score < c.poor_match_score):
-            level = self.grid.levels[min(c.search_level, len(self.grid.levels) - 1)]
-            found = correlative_search(self._hits.get(level), level, pred, pts, c.search_window_m,
-                                       c.search_window_rad, c.search_step_rad, c.search_motion_penalty)
-            self.searches += 1
+            res = self._search(pred, pts, res if c.search == "on_poor_match" else None)
             searched = True
-            res2 = self._match(found.xi, pts)
-            if c.search == "always" or res2.score > res.score:
-                res = res2
         xi = res.xi.copy()
         xi[2] = wrap_angle(xi[2])
         self.prev_xi, self.xi = self.xi, xi
@@ -114,6 +109,28 @@ class HectorSlam:
             self._integrate(xi, pts, sensor)
             updated = True
         return StepResult(xi.copy(), res.covariance, res.score, searched, updated, False)
+
+    def _search(self, pred: FloatArray, pts: FloatArray, incumbent: MatchResult | None) -> MatchResult:
+        """Correlative search seeds; Gauss-Newton from each; the best final match wins."""
+        c = self.c
+        level = self.grid.levels[min(c.search_level, len(self.grid.levels) - 1)]
+        found = correlative_search(self._hits.get(level), level, pred, pts, c.search_window_m,
+                                   c.search_window_rad, c.search_step_rad, c.search_motion_penalty,
+                                   c.search_candidates - 1)
+        self.searches += 1
+        best = incumbent
+        best_value = -np.inf if incumbent is None else self._value(incumbent, pred)
+        for seed in (found.xi, *found.alternatives):
+            cand = self._match(seed, pts)
+            value = self._value(cand, pred)
+            if value > best_value:
+                best, best_value = cand, value
+        assert best is not None
+        return best
+
+    def _value(self, res: MatchResult, pred: FloatArray) -> float:
+        d = relative(pred, res.xi)
+        return res.score - self.c.search_motion_penalty * (float(np.hypot(d[0], d[1])) + abs(float(d[2])))
 
     def _match(self, xi0: FloatArray, pts: FloatArray) -> MatchResult:
         return match_scan(self.grid, xi0, pts, self.c.gn_iterations, self.c.coarse_stride, self.c.covariance_floor)
