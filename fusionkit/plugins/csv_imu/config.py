@@ -12,10 +12,10 @@ Column = int | str
 
 
 class ImuColumns(StrictModel):
-    t: Column = Field(description="Time column: 0-based index, or its name in the header row")
-    accel_x: Column = Field(description="Accelerometer x column (index or header name)")
-    accel_y: Column = Field(description="Accelerometer y column (index or header name)")
-    accel_z: Column = Field(description="Accelerometer z column (index or header name)")
+    t: Column = Field(0, description="Time column: 0-based index, or its name in the header row")
+    accel_x: Column = Field(1, description="Accelerometer x column (index or header name)")
+    accel_y: Column = Field(2, description="Accelerometer y column (index or header name)")
+    accel_z: Column = Field(3, description="Accelerometer z column (index or header name)")
     gyro_x: Column | None = Field(None, description="Gyro x column; the three gyro columns are all given or "
                                                     "none (accelerometer-only files: gyro_rad_s is NaN)")
     gyro_y: Column | None = Field(None, description="Gyro y column")
@@ -36,7 +36,9 @@ class StepColumn(StrictModel):
 
 
 class CsvImuConfig(StrictModel):
-    columns: ImuColumns = Field(description="Which column holds what")
+    columns: ImuColumns = Field(default_factory=ImuColumns,
+                                description="Which column holds what (default: time, then accelerometer "
+                                            "x, y, z in the first four columns, no gyro)")
     time_unit: Literal["ns", "us", "ms", "s"] = Field("ns", description="Unit of the time column")
     accel_unit: Literal["m/s^2", "g"] = Field("m/s^2", description="Unit of the accelerometer columns "
                                                                    "(g = 9.80665 m/s^2)")
