@@ -155,13 +155,8 @@ def _load_truth_and_imu(arg: str, fmt: str | None, imu_stream: str | None, truth
     path = Path(arg)
     if path.is_dir() and (path / "truth.tum").is_file():
         return read_trajectory(path / "truth.tum", "tum"), None, str(path / "truth.tum")
-    if path.is_file():
-        from fusionkit.eval.sources import open_recording
-
-        try:  # a recording file (a bag, a log) if a reader takes it, else a trajectory file
-            open_recording(arg, params).close()
-        except InputError:
-            return read_trajectory(path, fmt), None, str(path)
+    if path.is_file() and (fmt is not None or path.suffix.lower() not in (".bag", ".mcap", ".db3")):
+        return read_trajectory(path, fmt), None, str(path)  # a text trajectory file: truth only
     return recording_truth(arg, params), recording_imu(arg, imu_stream, params), arg
 
 

@@ -130,7 +130,9 @@ def sweep(config: PipelineConfig | str | Path, source: str, stream: str, keeps: 
         raise InputError(f"sweep: the pipeline has no input stream {stream!r} "
                          f"(it has: {', '.join(cfg.input.streams) or 'none'})")
     src_stream = cfg.input.streams[stream].source or stream
-    reader_cls = type(open_reader(source, cfg, base_reg))
+    probe = open_reader(source, cfg, base_reg)
+    reader_cls = type(probe)
+    probe.close()
     if truth is None:
         truth = recording_truth(source)
     opts = options or EvalOptions(align="se3")

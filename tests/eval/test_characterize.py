@@ -111,3 +111,16 @@ def test_characterize_a_real_euroc_flight(shared_data: Any, capsys: Any) -> None
     assert data["static_periods"][0][0] == 0.0  # the MAV sits still before take-off
     assert not any(axis["saturated"] for axis in data["gyro"])  # the ADIS16448 reads to 17 rad/s
     assert data["max_rate_rad_s"] < data["raw_max_rate_rad_s"] < 2.0
+
+
+def test_characterize_a_euroc_csv_truth_file(shared_data: Any, capsys: Any) -> None:
+    """A text trajectory file is read as truth even where a recording reader would also probe it."""
+    from fusionkit.io.trajectory import read_trajectory
+
+    f = shared_data("evo_test_data") / "V102_groundtruth.csv"
+    assert main(["characterize", str(f), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    t = read_trajectory(f)
+    assert data["duration_s"] == pytest.approx((t.t_ns[-1] - t.t_ns[0]) / 1e9, abs=0.01)
+    steps = np.linalg.norm(np.diff(t.p_m, axis=0), axis=1).sum()
+    assert 0.97 * steps < data["distance_m"] <= steps  # low-passed path: a little shorter than the raw one
