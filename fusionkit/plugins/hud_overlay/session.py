@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import logging
+from collections import deque
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -23,6 +23,9 @@ from fusionkit.plugins.hud_overlay.config import DisplayConfig, HudOverlayConfig
 __all__ = ["HudSession", "display_model"]
 
 log = logging.getLogger(__name__)
+
+_MAX_PENDING_FRAMES = 8  # camera images waiting for a pose at or after their time
+_MAX_FRAME_POSE_GAP_NS = 100_000_000  # an image is drawn only with a pose this close in time
 
 
 def display_model(c: DisplayConfig) -> DisplayModel:
@@ -70,6 +73,8 @@ class HudSession:
         self._last_t: int | None = None
         self.last: HudUpdate | None = None
         self._last_pose: PoseEstimate | None = None
+        self._older_pose: PoseEstimate | None = None
+        self._frames: deque[CameraFrame] = deque()
         self.diffs = (DiffStreamWriter(output_dir / config.diffs_file)
                       if output_dir is not None and config.diffs_file else None)
         self.overlay: OverlayWriter | None = None
@@ -102,7 +107,10 @@ class HudSession:
         if pose.frame_id != self.c.world_frame:
             self._count("poses_other_frame")
             return None
-        self._last_pose = pose
+        if not force and (self._last_pose is None or pose.t_ns > self._last_pose.t_ns):
+            self._older_pose, self._last_pose = self._last_pose, pose
+            if self.overlay is not None:  # images up to now are drawn first, so updates stay in time order
+                self._draw_pending()
         if not force and self._last_t is not None and (pose.t_ns - self._last_t) < 1e9 / self.c.max_rate_hz:
             return None
         T = self.T_child_display(pose.child_frame_id)
@@ -116,23 +124,39 @@ class HudSession:
             self.diffs.write(diff_record(self.hud, up))
         return up
 
-    def on_camera(self, frame: CameraFrame) -> Any:
-        """Draw the HUD over a camera image (at the latest pose); returns the overlay image or None."""
+    def on_camera(self, frame: CameraFrame) -> None:
+        """Queue a camera image; it is drawn once a pose at or after its time has arrived."""
         if self.overlay is None:
-            return None
-        if self._last_pose is None:
-            self._count("frames_before_first_pose")
-            return None
-        up = self.last if self.last is not None and self.last.t_ns == self._last_pose.t_ns else self.on_pose(
-            self._last_pose, force=True)
-        if up is None:
-            return None
-        img = draw_overlay(frame.image, self.hud, up)
-        self.overlay.write(frame.t_ns, img)
-        self._count("overlay_frames")
-        return img
+            return
+        self._frames.append(frame)
+        if len(self._frames) > _MAX_PENDING_FRAMES:
+            self._frames.popleft()
+            self._count("frames_without_pose")
+        self._draw_pending()
+
+    def _draw_pending(self, *, final: bool = False) -> None:
+        """Draw every queued image whose time the poses have reached, at the pose nearest to it."""
+        assert self.overlay is not None
+        newer, older = self._last_pose, self._older_pose
+        while self._frames and newer is not None and (final or self._frames[0].t_ns <= newer.t_ns):
+            frame = self._frames.popleft()
+            cands = [p for p in (older, newer) if p is not None]
+            pose = min(cands, key=lambda p: abs(p.t_ns - frame.t_ns))
+            if abs(pose.t_ns - frame.t_ns) > _MAX_FRAME_POSE_GAP_NS:
+                self._count("frames_without_pose")
+                continue
+            up = self.last if self.last is not None and self.last.t_ns == pose.t_ns else self.on_pose(pose, force=True)
+            if up is None:
+                continue
+            self.overlay.write(frame.t_ns, draw_overlay(frame.image, self.hud, up))
+            self._count("overlay_frames")
 
     def close(self) -> None:
+        if self.overlay is not None:
+            self._draw_pending(final=True)
+            if self._frames:
+                self._count("frames_without_pose", len(self._frames))
+                self._frames.clear()
         for k, v in self.hud.counters.items():
             self.counters[k] = self.counters.get(k, 0) + v
         self.hud.counters.clear()

@@ -74,13 +74,15 @@ def test_overlay_png_frames(tmp_path: Path, wall_map: Path) -> None:
     node, ctx = make(tmp_path, map=str(wall_map), display_frame="hud", overlay="png",
                      display={"width_px": 320, "height_px": 240, "hfov_deg": 70.0})
     img = np.full((240, 320), 90, np.uint8)
-    node.process("camera", CameraFrame(0, "cam0", img))  # before any pose: counted, nothing drawn
+    node.process("camera", CameraFrame(0, "cam0", img))  # before its pose (same time): waits, then drawn
     for k in range(5):
         node.process("pose", pose(k * 0.05, 0.0))
-        node.process("camera", CameraFrame(int(k * 0.05e9), "cam0", img))
+        node.process("camera", CameraFrame(int(k * 0.05e9) + 1000, "cam0", img))
+    node.process("camera", CameraFrame(int(3e9), "cam0", img))  # no pose near it: counted, not drawn
     node.close()
     files = sorted((tmp_path / "hud_overlay").glob("*.png"))
-    assert len(files) == 5 and ctx.counters["frames_before_first_pose"] == 1
+    assert len(files) == 6 and ctx.counters["frames_without_pose"] == 1
+    assert ctx.counters["overlay_frames"] == 6
     frame = cv2.imread(str(files[-1]))
     assert frame.shape == (240, 320, 3)
     assert (np.abs(frame.astype(int) - 90).sum(axis=2) > 30).mean() > 0.05  # the wall is drawn over the image
