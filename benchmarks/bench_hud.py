@@ -12,9 +12,10 @@ structure and no level of detail, keep the 2000 nearest on screen.
 Load: read the .bt, take the leaves into numpy, build the level-of-detail pyramid (the study's app
 took about 30 s to load a map of this size).
 
-Insertion: points per second into OctoMap with ray casting (``insertPointCloud``: free space along
-each ray, log-odds and clamping), against OctoMap point by point from Python (occupied only, no
-rays) and open3d's ``VoxelGrid.create_from_point_cloud`` (occupied only, no probabilities).
+Insertion: points per second of OctoMap's own real 3D scan (scan.dat) into OctoMap with ray casting
+(``insertPointCloud``: free space along each ray, log-odds and clamping), against OctoMap point by
+point from Python (occupied only, no rays) and open3d's ``VoxelGrid.create_from_point_cloud``
+(occupied only, no probabilities).
 
     .venv/bin/python benchmarks/bench_hud.py           # or: benchmarks/run.py hud
 """
@@ -182,15 +183,29 @@ def bench_geb079() -> None:
           f"ms; naive / ours = {np.median(pn_ms / po_ms):.1f}x (30 poses inside the building)")
 
 
+def scan_points() -> tuple[np.ndarray, str]:
+    """OctoMap's real 3D laser scan (``scan.dat``, sensor frame) when ../shared/data has it, else a
+    synthetic scan of the same size."""
+    import bz2
+
+    from fusionkit.testing.pytest_plugin import shared_data_root
+
+    path = shared_data_root() / "octomap_samples" / "scan.dat.bz2"
+    if path.exists():
+        with bz2.open(path, "rt") as f:
+            pts = np.loadtxt(f, dtype=np.float64).reshape(-1, 3)
+        return pts, f"OctoMap's real scan.dat ({len(pts)} points, up to {np.linalg.norm(pts, axis=1).max():.0f} m)"
+    rng = np.random.default_rng(1)
+    d = rng.normal(size=(88206, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    return d * rng.uniform(2.0, 10.0, (len(d), 1)), "a synthetic scan (88206 points, 2-10 m; scan.dat not found)"
+
+
 def bench_insert() -> None:
     import open3d as o3d
 
-    rng = np.random.default_rng(1)
-    n = 100_000
-    # a scan of a room-sized scene: points 2-10 m from the sensor
-    d = rng.normal(size=(n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    pts = d * rng.uniform(2.0, 10.0, (n, 1))
+    pts, what = scan_points()
+    n = len(pts)
     origin = np.zeros(3)
 
     def rays() -> None:
@@ -219,7 +234,7 @@ def bench_insert() -> None:
         ("open3d VoxelGrid (occupied only)", n, timed(o3d_voxels, 3)),
     ]
     base = rows[0][1] / rows[0][2]
-    print(f"insertion ({n} points, 2-10 m from the sensor, {RES_M} m voxels):")
+    print(f"insertion of {what}, {RES_M} m voxels:")
     for name, count, t in rows:
         rate = count / t
         print(f"  {name:46s} {rate:12,.0f} points/s  ({rate / base:5.2f}x the ray-cast rate)")
