@@ -76,8 +76,9 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     console.print(table)
     for stream, counts in info.get("skipped", {}).items():
         console.print(f"skipped in {stream}: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
-    for topic, mt in info.get("unsupported_topics", {}).items():
-        console.print(f"not read: {topic} ({mt})")
+    for topic, o in info.get("other_topics", {}).items():
+        why = " (a type fusionkit does not read)" if topic in info.get("unsupported_topics", {}) else ""
+        console.print(f"topic not read as a stream: {topic} {o['type']}, {o['count']} messages{why}")
     cal = info.get("calibration", {})
     for name, c in cal.get("cameras", {}).items():
         console.print(f"camera {name}: {c['model']} {c['resolution'][0]}x{c['resolution'][1]}, "

@@ -74,6 +74,9 @@ def inspect_recording(source: str, reader: str = "auto", params: Mapping[str, An
         unsupported = getattr(rec, "unsupported", None)
         if unsupported:
             out["unsupported_topics"] = dict(unsupported)
+        other = getattr(rec, "other_topics", None)
+        if other:
+            out["other_topics"] = {t: {"type": mt, "count": n} for t, (mt, n) in other.items()}
         return out
     finally:
         with contextlib.suppress(Exception):

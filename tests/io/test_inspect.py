@@ -59,6 +59,8 @@ def test_inspect_ros2_sqlite3_and_mcap(shared_data, capsys) -> None:  # type: ig
     d = shared_data("evo_test_data")
     info = _inspect(capsys, str(d / "tf_example"))
     assert info["streams"] == {} and len(info["extrinsics"]) >= 1  # only /tf and /tf_static
+    assert info["other_topics"] == {"/tf": {"type": "tf2_msgs/msg/TFMessage", "count": 517},
+                                    "/tf_static": {"type": "tf2_msgs/msg/TFMessage", "count": 1}}  # SOURCE.md
     with AnyReader([d / "tf_example"]) as r:
         tf = [r.deserialize(raw, c.msgtype) for c, _, raw in r.messages() if c.topic == "/tf"]
     pair = Counter((t.header.frame_id, t.child_frame_id) for m in tf for t in m.transforms).most_common(1)[0]

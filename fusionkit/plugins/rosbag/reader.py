@@ -295,6 +295,12 @@ class RosbagReader:
         """Every topic of the bag: message type and count."""
         return dict(self._topics)
 
+    @property
+    def other_topics(self) -> dict[str, tuple[str, int]]:
+        """The topics no stream reads (/tf, /tf_static, unreadable types, unmapped topics)."""
+        used = {s.topic for s in self._streams.values()}
+        return {t: v for t, v in sorted(self._topics.items()) if t not in used}
+
 
 _TYPESTORE: list[Any] = []
 
