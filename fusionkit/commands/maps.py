@@ -17,6 +17,8 @@ def register(sub: Any) -> None:
     p.add_argument("--config", "-c", help="YAML with the hud_overlay parameters (display, budget, map, markers)")
     p.add_argument("--map", help="OctoMap .bt/.ot to show (overrides the config's map)")
     p.add_argument("--markers", help="YAML/JSON marker list (overrides the config's markers_file)")
+    p.add_argument("--frames", help="YAML list of static frames (parent, child, translation_m, quat_xyzw), as in a "
+                                    "pipeline's frames: section; e.g. the display's pose on the head")
     p.add_argument("--output", "-o", required=True, help="folder for hud_diffs.jsonl and hud_summary.json")
     p.set_defaults(func=cmd_hud)
 
@@ -54,22 +56,50 @@ def _load_config(path: str | None, overrides: dict[str, Any]) -> Any:
     return validate_params(HudOverlayConfig, params, source=path or "<command line>", prefix=[])
 
 
+def _load_frames(path: str | None) -> Any:
+    import yaml
+    from pydantic import TypeAdapter, ValidationError
+
+    from fusionkit.core.config import FrameDecl
+    from fusionkit.core.frames import TransformTree, se3_from_pq
+
+    tree = TransformTree()
+    if path is None:
+        return tree
+    try:
+        data = yaml.safe_load(Path(path).read_text(encoding="utf-8")) or []
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read frames ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        raise InputError(f"{path}: not YAML ({str(exc).splitlines()[0]})") from None
+    if isinstance(data, dict) and "frames" in data:
+        data = data["frames"]
+    try:
+        frames = TypeAdapter(list[FrameDecl]).validate_python(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise InputError(f"{path}: {'.'.join(str(p) for p in err['loc'])}: {err['msg']}") from None
+    for f in frames:
+        tree.set_static(f.parent, f.child, se3_from_pq(f.translation_m, f.quat_xyzw))
+    return tree
+
+
 def cmd_hud(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from fusionkit.core.frames import TransformTree
     from fusionkit.io.atomic import atomic_write_text
     from fusionkit.io.trajectory import read_trajectory
     from fusionkit.plugins.hud_overlay.session import HudSession
 
     cfg = _load_config(args.config, {"map": args.map, "markers_file": args.markers})
+    tree = _load_frames(args.frames)
     traj = read_trajectory(args.trajectory)
     if not len(traj):
         raise InputError(f"{args.trajectory}: the trajectory has no poses")
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    session = HudSession(cfg, TransformTree(), out)
+    session = HudSession(cfg, tree, out)
     t_load = time.perf_counter() - t0
     times: list[float] = []
     drawn: list[int] = []

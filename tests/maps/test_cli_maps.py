@@ -40,16 +40,22 @@ def test_hud_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None
     b = OctoMapBuilder(OccupancyParams(resolution_m=0.1))
     b.insert_points(np.stack([np.full(ys.size, 4.0), ys.ravel(), zs.ravel()], axis=1))
     write_octree(b.tree(), tmp_path / "wall.bt")
-    (tmp_path / "hud.yaml").write_text("budget: 300\nmax_rate_hz: 20\ndisplay: {width_px: 640, height_px: 480}\n")
+    (tmp_path / "hud.yaml").write_text("budget: 300\nmax_rate_hz: 20\ndisplay: {width_px: 640, height_px: 480}\n"
+                                       "display_frame: hud\n")
+    # the display's optical frame on the head: x right, y down, z forward (body x forward, z up)
+    (tmp_path / "frames.yaml").write_text("- {parent: base_link, child: hud, translation_m: [0.1, 0, 0.05], "
+                                          "quat_xyzw: [-0.5, 0.5, -0.5, 0.5]}\n")
     (tmp_path / "markers.yaml").write_text("- {id: exit, position_m: [4.0, 1.0, 1.5], priority: 3}\n")
     rc = main(["hud", str(tmp_path / "walk.tum"), "-c", str(tmp_path / "hud.yaml"), "--map", str(tmp_path / "wall.bt"),
-               "--markers", str(tmp_path / "markers.yaml"), "-o", str(tmp_path / "out")])
+               "--markers", str(tmp_path / "markers.yaml"), "--frames", str(tmp_path / "frames.yaml"),
+               "-o", str(tmp_path / "out")])
     assert rc == 0
     summary = json.loads((tmp_path / "out" / "hud_summary.json").read_text())
     assert summary["updates"] == 120  # 6 s at the 20 Hz limit
     lines = (tmp_path / "out" / "hud_diffs.jsonl").read_text().splitlines()
     assert len(lines) == 120
     assert 0 < summary["drawn_mean"] <= 300
+    assert "poses_no_display_transform" not in summary["counters"]
 
 
 def test_hud_command_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
