@@ -189,7 +189,8 @@ def characterize(truth: Trajectory, imu: ImuData | None = None, *, cutoff_hz: fl
         raw_max_speed_m_s=float(prof.raw_speed_m_s.max()), raw_max_rate_rad_s=float(prof.raw_rate_rad_s.max()),
         static_periods=_runs(still, prof.t_s, min_static_s), cutoff_hz=cutoff_hz, profile=prof)
     if imu is not None:
-        ch.saturation = gyro_saturation(imu, prof, R_body_imu=R_body_imu)
+        R = R_body_imu if R_body_imu is not None else imu.R_body_imu
+        ch.saturation = gyro_saturation(imu, prof, R_body_imu=R)
     else:
         ch.notes.append("no IMU stream: gyro saturation not checked")
     return ch
@@ -242,7 +243,8 @@ def characterization_plots(ch: Characterization, imu: ImuData | None, out: Any, 
     axs[1].set_xlabel("time [s] (green: static)")
     files["motion"] = save_figure(fig, out / f"{prefix}_motion.png")
     if imu is not None and ch.saturation is not None:
-        R = np.eye(3) if R_body_imu is None else np.asarray(R_body_imu, dtype=float)
+        R_bi = R_body_imu if R_body_imu is not None else imu.R_body_imu
+        R = np.eye(3) if R_bi is None else np.asarray(R_bi, dtype=float)
         t_imu = (imu.t_ns - p.t0_ns) / 1e9
         fig, axs = figure(3, 1, size=(9.0, 7.0), sharex=True)
         w_imu = p.rate_body_rad_s @ R

@@ -43,6 +43,7 @@ class ImuData:
     gyro_rad_s: NDArray[np.float64]
     accel_m_s2: NDArray[np.float64]
     frame_id: str = "imu"
+    R_body_imu: NDArray[np.float64] | None = None  # from the recording's calibration, where it has one
 
 
 def _is_run_dir(path: Path) -> bool:
@@ -122,13 +123,18 @@ def recording_imu(source: str, stream: str | None = None, params: dict[str, Any]
             return None
         it: Iterator[object] = reader.iter_stream(imu[0])
         recs = [r for r in it if isinstance(r, ImuSample)]
+        frames = reader.frames()
     finally:
         reader.close()
     if not recs:
         return None
+    frame = recs[0].frame_id
+    # the truth is the body's pose: the IMU's rotation in the body frame, where the calibration says
+    R = next((np.asarray(T, dtype=float)[:3, :3] for parent, child, T in frames
+              if child == frame and parent in ("base_link", "body")), None)
     return ImuData(np.array([r.t_ns for r in recs], dtype=np.int64),
                    np.array([r.gyro_rad_s for r in recs], dtype=float),
-                   np.array([r.accel_m_s2 for r in recs], dtype=float), recs[0].frame_id)
+                   np.array([r.accel_m_s2 for r in recs], dtype=float), frame, R)
 
 
 def load_covariance(path: str | Path, est: Trajectory, tol_s: float = 1e-6) -> NDArray[np.float64]:

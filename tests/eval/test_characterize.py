@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -124,3 +125,47 @@ def test_characterize_a_euroc_csv_truth_file(shared_data: Any, capsys: Any) -> N
     assert data["duration_s"] == pytest.approx((t.t_ns[-1] - t.t_ns[0]) / 1e9, abs=0.01)
     steps = np.linalg.norm(np.diff(t.p_m, axis=0), axis=1).sum()
     assert 0.97 * steps < data["distance_m"] <= steps  # low-passed path: a little shorter than the raw one
+
+
+IMU_YAML = """sensor_type: imu
+comment: constructed for a test, IMU mounted with its y axis along the body z axis
+T_BS:
+  cols: 4
+  rows: 4
+  data: [1.0, 0.0, 0.0, 0.0,
+         0.0, 0.0, -1.0, 0.0,
+         0.0, 1.0, 0.0, 0.0,
+         0.0, 0.0, 0.0, 1.0]
+rate_hz: 400
+gyroscope_noise_density: 1.0e-4
+gyroscope_random_walk: 1.0e-5
+accelerometer_noise_density: 2.0e-3
+accelerometer_random_walk: 3.0e-3
+"""
+
+
+def test_cli_finds_saturation_in_a_euroc_folder_with_a_rotated_imu(tmp_path: Path, capsys: Any) -> None:
+    """A EuRoC-format recording (read by the euroc reader) whose gyro clips at 8.5 rad/s; the IMU is
+    mounted rotated (T_BS), so the body's yaw rate shows on the IMU's y axis."""
+    from fusionkit.io.trajectory import write_euroc_csv
+
+    truth, imu = _fast_head_turns(None)
+    R_body_imu = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    gyro_imu = np.clip(imu.gyro_rad_s @ R_body_imu, -8.5, 8.5)  # R_imu_body w_body, row-wise
+    mav0 = tmp_path / "rec" / "mav0"
+    (mav0 / "imu0").mkdir(parents=True)
+    (mav0 / "imu0" / "sensor.yaml").write_text(IMU_YAML)
+    rows = [f"{int(t)},{float(g[0])!r},{float(g[1])!r},{float(g[2])!r},0.0,0.0,9.81"
+            for t, g in zip(imu.t_ns, gyro_imu, strict=True)]
+    (mav0 / "imu0" / "data.csv").write_text("#timestamp [ns],w_x,w_y,w_z,a_x,a_y,a_z\n" + "\n".join(rows) + "\n")
+    (mav0 / "state_groundtruth_estimate0").mkdir()
+    write_euroc_csv(mav0 / "state_groundtruth_estimate0" / "data.csv", truth)
+    assert main(["characterize", str(tmp_path / "rec"), "--cutoff", "10", "--gyro-rating", "5.2",
+                 "-o", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "gyro y saturates at 8.500 rad/s (rated 5.2 rad/s: above the rating)" in out
+    assert "gyro x saturates" not in out and "gyro z saturates" not in out
+    data = json.loads((tmp_path / "out" / "characterize.json").read_text())
+    y = data["gyro"][1]
+    assert y["saturated"] and y["truth_at_pinned_rad_s"] > 11.0
+    assert (tmp_path / "out" / "characterize_gyro.png").is_file()
