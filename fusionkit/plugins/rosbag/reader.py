@@ -28,6 +28,8 @@ Bad input:
 from __future__ import annotations
 
 import logging
+import weakref
+from collections import deque
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +69,66 @@ class _Stream:
     convert: Converter | None
     count: int | None
     tf_pair: tuple[str, str] | None = None
+
+
+class _Token:
+    """One stream iterator's place in a shared pass."""
+
+    __slots__ = ("__weakref__", "shared", "topic")
+
+    def __init__(self, topic: str) -> None:
+        self.topic = topic
+        self.shared: _SharedPass | None = None
+
+
+class _SharedPass:
+    """One read of a bag for several stream iterators: each message is queued for every iterator of its topic.
+
+    The scheduler pulls streams in time order, so the queues stay short; a stream iterator that is
+    created but left unread while others are read buffers its messages until it is dropped.
+    """
+
+    def __init__(self, source: Iterator[tuple[str, int, int, Any]], tokens: list[_Token]) -> None:
+        self._source = source
+        self._subs: dict[str, list[_Token]] = {}
+        for t in tokens:
+            self._subs.setdefault(t.topic, []).append(t)
+        self._queues: dict[_Token, deque[tuple[int, int, Any]]] = {t: deque() for t in tokens}
+        self._done = False
+        self._error: InputError | None = None
+
+    def forget(self, token: _Token) -> None:
+        self._queues.pop(token, None)
+        subs = self._subs.get(token.topic, [])
+        if token in subs:
+            subs.remove(token)
+
+    def pull(self, token: _Token) -> Iterator[tuple[int, int, Any]]:
+        q = self._queues[token]
+        while True:
+            while q:
+                yield q.popleft()
+            if self._error is not None:
+                raise self._error
+            if self._done:
+                return
+            try:
+                topic, t_bag, k, msg = next(self._source)
+            except StopIteration:
+                self._done = True
+                continue
+            except InputError as exc:
+                self._error = exc
+                raise
+            for t in self._subs.get(topic, ()):
+                self._queues[t].append((t_bag, k, msg))
+
+
+def _forget(pending: list[_Token], token: _Token) -> None:
+    if token in pending:
+        pending.remove(token)
+    if token.shared is not None:
+        token.shared.forget(token)
 
 
 def _bag_path(source: str) -> Path:
@@ -112,6 +174,8 @@ class RosbagReader:
             if name not in self._streams:
                 raise InputError(f"{self.path}: input.params.truth names {name!r}, which is not a stream "
                                  f"(streams: {', '.join(self._streams) or 'none'})")
+        #: iterators created but not started yet: they join the next shared pass over the bag
+        self._pending: list[_Token] = []
         self._static = self._read_static()
         self._calib = Calibration()
         for f in config.calibration:
@@ -202,35 +266,52 @@ class RosbagReader:
 
     def _messages(self, topic: str) -> Iterator[tuple[int, int, Any]]:
         """``(bag time ns, message number, deserialized message)`` of one topic, with errors named."""
+        for _, t_bag, k, msg in self._messages_multi({topic}):
+            yield t_bag, k, msg
+
+    def _messages_multi(self, topics: set[str]) -> Iterator[tuple[str, int, int, Any]]:
+        """``(topic, bag time ns, message number in its topic, message)`` of several topics in bag order."""
         reader = self._open()
         try:
-            conns = [c for c in reader.connections if c.topic == topic]
+            conns = [c for c in reader.connections if c.topic in topics]
             it = reader.messages(connections=conns)
-            k = 0
+            counts = dict.fromkeys(topics, 0)
             while True:
                 try:
                     conn, t_bag, raw = next(it)
                 except StopIteration:
                     return
                 except Exception as exc:
-                    raise InputError(f"{self.path}: {topic}: reading stopped after message {k} "
+                    done = ", ".join(f"{t} {n}" for t, n in sorted(counts.items()))
+                    raise InputError(f"{self.path}: reading stopped after messages {done} "
                                      f"(truncated or corrupt bag?): {_one_line(exc)}") from None
-                k += 1
+                k = counts[conn.topic] = counts[conn.topic] + 1
                 try:
                     msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as exc:
-                    raise InputError(f"{self.path}: {topic} message {k}: cannot deserialize {conn.msgtype}: "
+                    raise InputError(f"{self.path}: {conn.topic} message {k}: cannot deserialize {conn.msgtype}: "
                                      f"{_one_line(exc)}") from None
-                yield t_bag, k, msg
+                yield conn.topic, t_bag, k, msg
         finally:
             reader.close()
 
-    def _records(self, s: _Stream) -> Iterator[tuple[int, Record]]:
+    def _demuxed(self, token: _Token) -> Iterator[tuple[int, int, Any]]:
+        """The messages of ``token``'s stream, from one pass shared by every stream opened before it starts."""
+        if token.shared is None:
+            group = [t for t in self._pending if t.shared is None]
+            self._pending.clear()
+            shared = _SharedPass(self._messages_multi({t.topic for t in group}), group)
+            for t in group:
+                t.shared = shared
+        assert token.shared is not None
+        yield from token.shared.pull(token)
+
+    def _records(self, s: _Stream, messages: Iterator[tuple[int, int, Any]]) -> Iterator[tuple[int, Record]]:
         ctx = ConvertContext(s.name, self.config.body_frame, self.config.image_mode)
         header_time = self.config.time_source == "header"
         conv = s.convert
         assert conv is not None
-        for t_bag, k, msg in self._messages(s.topic):
+        for t_bag, k, msg in messages:
             t_ns = stamp_ns(msg.header.stamp) if header_time else t_bag
             try:
                 rec = conv(msg, t_ns, ctx)
@@ -239,11 +320,11 @@ class RosbagReader:
                 continue
             yield k, rec
 
-    def _tf_records(self, s: _Stream) -> Iterator[tuple[int, Record]]:
+    def _tf_records(self, s: _Stream, messages: Iterator[tuple[int, int, Any]]) -> Iterator[tuple[int, Record]]:
         assert s.tf_pair is not None
         parent, child = s.tf_pair
         header_time = self.config.time_source == "header"
-        for t_bag, k, msg in self._messages(s.topic):
+        for t_bag, k, msg in messages:
             for tf in msg.transforms:
                 if frame(tf.header.frame_id) != parent or frame(tf.child_frame_id) != child:
                     continue
@@ -267,7 +348,11 @@ class RosbagReader:
         s = self._streams.get(name)
         if s is None:
             raise InputError(f"{self.path}: no stream {name!r} (streams: {', '.join(self._streams) or 'none'})")
-        items = self._tf_records(s) if s.tf_pair is not None else self._records(s)
+        token = _Token(s.topic)
+        self._pending.append(token)
+        messages = self._demuxed(token)
+        weakref.finalize(messages, _forget, self._pending, token)  # an iterator dropped unread stops buffering
+        items = self._tf_records(s, messages) if s.tf_pair is not None else self._records(s, messages)
         topic = s.topic
         return self.guard.filter(name, items, lambda k: f"{self.path}: {topic} message {k}")
 

@@ -269,3 +269,29 @@ def test_calibration_files_beside_the_bag(shared_data, tmp_path: Path) -> None: 
     assert up[2] > 0.99
     with pytest.raises(InputError, match=r"input\.params\.calibration: no such file 'nope\.yaml'"):
         RosbagReader(str(bag), RosbagConfig(calibration=["nope.yaml"]))
+
+
+def test_streams_opened_together_share_one_pass(shared_data, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    bag = shared_data("robot_localization_bags") / "test2.bag"
+    r = RosbagReader(str(bag), RosbagConfig())
+    opened: list[int] = []
+    real_open = r._open
+    monkeypatch.setattr(r, "_open", lambda: opened.append(1) or real_open())
+    its = {n: r.iter_stream(n) for n in ("/imu/data", "/jackal_velocity_controller/odom",
+                                         "/jackal_velocity_controller/odom.twist")}
+    dropped = r.iter_stream("/imu/data")
+    del dropped  # an iterator dropped before use neither joins the pass nor buffers its messages
+    got = {n: 0 for n in its}
+    live = dict(its)
+    while live:  # interleave the way the scheduler does
+        for n in list(live):
+            if next(live[n], None) is None:
+                del live[n]
+            else:
+                got[n] += 1
+    assert opened == [1]
+    assert got == {"/imu/data": 3061, "/jackal_velocity_controller/odom": 3060,
+                   "/jackal_velocity_controller/odom.twist": 3060}  # SOURCE.md
+    assert r._pending == []
+    # a stream read on its own later gets a pass of its own
+    assert sum(1 for _ in r.iter_stream("/imu/data")) == 3061 and opened == [1, 1]
