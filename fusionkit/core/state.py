@@ -227,7 +227,7 @@ def imu_state_layout(n_visual_maps: int = 1, extra: Iterable[Block] = ()) -> Sta
 
     Blocks: ``p`` (position of the IMU in the world, m), ``v`` (velocity in the world, m/s), ``R``
     (``R_world_imu``), ``ba`` (accelerometer bias, m/s^2), ``bg`` (gyro bias, rad/s), ``scale``
-    (visual units per metre: a tracker position equals ``scale`` times the metric one), and
+    (visual units per metre: a monocular tracker's displacement is ``scale`` times the metric one), and
     ``vmap<i>``: the pose ``T_world_vmap<i>`` of each visual map's frame.  ``extra`` blocks follow.
     """
     blocks = [

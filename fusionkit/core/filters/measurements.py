@@ -24,6 +24,7 @@ __all__ = [
     "PoseMeasurement",
     "PositionMeasurement",
     "VelocityMeasurement",
+    "VisualPoseMeasurement",
     "pose_of",
 ]
 
@@ -101,19 +102,18 @@ def pose_of(R: F, p: F, T_imu_sensor: F) -> tuple[F, F]:
 
 
 class PoseMeasurement:
-    """Pose of a sensor mounted at ``T_imu_sensor``, in the world or in a visual map's frame.
+    """Pose of a sensor mounted at ``T_imu_sensor``, in the world or in a known map frame.
 
     Without ``map_block``: ``z = (p + R l, R R_is)`` (a motion-capture or LIDAR pose in the world).
-    With ``map_block="vmap0"`` (``T_world_vmap = (p_wv, R_wv)``) and ``scaled=True`` (the ``scale``
-    block ``s``, visual units per metre)::
+    With ``map_block="vmap0"`` (``T_world_vmap = (p_wv, R_wv)``, metric)::
 
-        z_p = s R_wvᵀ (p + R l - p_wv)        z_R = R_wvᵀ R R_is
+        z_p = R_wvᵀ (p + R l - p_wv)        z_R = R_wvᵀ R R_is
 
     ``z`` is ``(p, R)``; the innovation is ``(z_p - ẑ_p, log(ẑ_Rᵀ z_R))`` in the chosen dimensions.
     """
 
     def __init__(self, layout: StateLayout, measures: Sequence[str] = POSE_DIMS,
-                 T_imu_sensor: F | None = None, map_block: str | None = None, scaled: bool = False) -> None:
+                 T_imu_sensor: F | None = None, map_block: str | None = None) -> None:
         unknown = [m for m in measures if m not in POSE_DIMS]
         if unknown or not measures:
             raise ValueError(f"pose dimensions must be among {POSE_DIMS}, got {list(measures)}")
@@ -127,22 +127,21 @@ class PoseMeasurement:
         self.l = T[:3, 3].copy()
         self.R_is = T[:3, :3].copy()
         self.map_block = map_block
-        self.scaled = scaled
         self._n = layout.size
         self._ip = layout.slice("p").start
         self._ith = layout.slice("R").start
-        self._is = layout.slice("scale").start if scaled else None
         self._im = layout.slice(map_block).start if map_block is not None else None
 
-    def predict(self, x: State) -> tuple[F, F]:
+    def _sensor(self, x: State) -> tuple[F, F]:
         vals = x.values
-        p_c = vals["p"] + vals["R"] @ self.l
-        R_c = vals["R"] @ self.R_is
+        return vals["p"] + vals["R"] @ self.l, vals["R"] @ self.R_is
+
+    def predict(self, x: State) -> tuple[F, F]:
+        p_c, R_c = self._sensor(x)
         if self.map_block is None:
             return p_c, R_c
-        p_wv, R_wv = vals[self.map_block]
-        s = float(vals["scale"][0]) if self.scaled else 1.0
-        return s * (R_wv.T @ (p_c - p_wv)), R_wv.T @ R_c
+        p_wv, R_wv = x.values[self.map_block]
+        return R_wv.T @ (p_c - p_wv), R_wv.T @ R_c
 
     def residual(self, z: Any, z_hat: Any) -> F:
         p, R = z
@@ -156,32 +155,63 @@ class PoseMeasurement:
             parts.append(_wrap(e - e_hat)[self.euler_axes])
         return np.concatenate(parts)
 
-    def jacobian(self, x: State) -> F | None:
-        if len(self.euler_axes) and not self.full_rotation:
-            return None  # Euler subsets: central differences
+    def _full_jacobian(self, x: State) -> F:
+        """All six rows: position ``∂ẑ_p``, then rotation."""
         vals = x.values
         R = vals["R"]
         H = np.zeros((6, self._n))
         ip, ith = self._ip, self._ith
+        H[3:6, ith:ith + 3] = self.R_is.T
         if self.map_block is None:
             H[0:3, ip:ip + 3] = np.eye(3)
             H[0:3, ith:ith + 3] = -R @ skew(self.l)
-            H[3:6, ith:ith + 3] = self.R_is.T
-        else:
-            p_wv, R_wv = vals[self.map_block]
-            s = float(vals["scale"][0]) if self.scaled else 1.0
-            p_c = vals["p"] + R @ self.l
-            q = R_wv.T @ (p_c - p_wv)
-            R_z = R_wv.T @ R @ self.R_is
-            im = self._im
-            assert im is not None
-            H[0:3, ip:ip + 3] = s * R_wv.T
-            H[0:3, ith:ith + 3] = -s * R_wv.T @ R @ skew(self.l)
-            H[0:3, im:im + 3] = -s * R_wv.T
-            H[0:3, im + 3:im + 6] = s * skew(q)
-            if self._is is not None:
-                H[0:3, self._is] = q
-            H[3:6, ith:ith + 3] = self.R_is.T
-            H[3:6, im + 3:im + 6] = -R_z.T
+            return H
+        p_wv, R_wv = vals[self.map_block]
+        p_c = vals["p"] + R @ self.l
+        q = R_wv.T @ (p_c - p_wv)
+        R_z = R_wv.T @ R @ self.R_is
+        im = self._im
+        assert im is not None
+        H[0:3, ip:ip + 3] = R_wv.T
+        H[0:3, ith:ith + 3] = -R_wv.T @ R @ skew(self.l)
+        H[0:3, im:im + 3] = -R_wv.T
+        H[0:3, im + 3:im + 6] = skew(q)
+        H[3:6, im + 3:im + 6] = -R_z.T
+        return H
+
+    def jacobian(self, x: State) -> F | None:
+        if len(self.euler_axes) and not self.full_rotation:
+            return None  # Euler subsets: central differences
+        rows = list(self.pos_axes) + ([3, 4, 5] if self.full_rotation else [])
+        return self._full_jacobian(x)[rows]
+
+
+class VisualPoseMeasurement(PoseMeasurement):
+    """A monocular tracker's pose in its own map, in *visual units*: the ``scale`` block ``s`` (visual
+    units per metre) and the map frame block ``T_world_vmap`` (metric)::
+
+        z_p = s R_wvᵀ (p + R l - p_wv)        z_R = R_wvᵀ R R_is
+
+    The noise is on the tracker's output itself, so near the map's origin a pose says "the body is
+    where the map started" whatever the scale, and far from it the scale is observed.
+    """
+
+    def __init__(self, layout: StateLayout, measures: Sequence[str] = POSE_DIMS,
+                 T_imu_sensor: F | None = None, map_block: str = "vmap0") -> None:
+        super().__init__(layout, measures, T_imu_sensor, map_block)
+        self._is = layout.slice("scale").start
+
+    def predict(self, x: State) -> tuple[F, F]:
+        q, R_z = super().predict(x)
+        return float(x.values["scale"][0]) * q, R_z
+
+    def jacobian(self, x: State) -> F | None:
+        if len(self.euler_axes) and not self.full_rotation:
+            return None
+        s = float(x.values["scale"][0])
+        q, _ = super().predict(x)
+        H = self._full_jacobian(x)
+        H[0:3] *= s
+        H[0:3, self._is] = q
         rows = list(self.pos_axes) + ([3, 4, 5] if self.full_rotation else [])
         return H[rows]

@@ -43,6 +43,9 @@ class SourceConfig(StrictModel):
                                                                          "in the world or in the sensor frame")
     gate_probability: float = Field(0.999, gt=0, le=1, description="Mahalanobis gate: reject an innovation "
                                     "beyond this chi-square quantile (1: no gating); rejections are counted")
+    max_consecutive_rejections: int = Field(20, ge=1, description="After this many gated-out measurements in a "
+                                            "row the next one is fused ungated (the filter, not the sensor, is "
+                                            "then more likely wrong); counted as <port>_gate_overrides")
     timeout_s: float = Field(1.0, gt=0, description="No data for this long, s: warn, count and predict only "
                                                     "until it returns")
 
@@ -71,10 +74,10 @@ class InitConfig(StrictModel):
     accel_bias_std_m_s2: float = Field(0.1, gt=0, description="Initial accelerometer-bias sigma, m/s^2")
     gyro_bias_std_rad_s: float = Field(0.005, gt=0, description="Initial gyro-bias sigma, rad/s")
     scale: float = Field(1.0, gt=0, description="Initial visual scale, visual units per metre")
-    scale_std: float = Field(0.5, gt=0, description="Initial visual-scale sigma, visual units per metre")
-    visual_still_window_s: float = Field(0.5, gt=0, description="Visual maps: if the tracker moved less than "
-                                         "3 position sigmas over this window, s, the body is taken as still "
-                                         "(a zero-velocity update, whatever the scale)")
+    scale_std: float = Field(1.0, gt=0, description="Initial visual-scale sigma, visual units per metre")
+    visual_still_window_s: float = Field(1.0, gt=0, description="Visual maps: if the tracker's velocity fitted "
+                                         "over this window, s, is below 3 sigma of its noise, the body is taken "
+                                         "as still (a zero-velocity update, whatever the scale)")
     gps_source: str | None = Field(None, description="gps_track: the source (input port) whose fixes start it")
     min_track_m: float = Field(2.0, gt=0, description="gps_track: distance between the two fixes, m")
 

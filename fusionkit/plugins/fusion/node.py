@@ -13,7 +13,12 @@ from scipy.spatial.transform import Rotation
 from fusionkit.core.filters import Filter, chi2_gate
 from fusionkit.core.filters.base import initialize_block
 from fusionkit.core.filters.inertial import ImuNoise, exp_so3_fast
-from fusionkit.core.filters.measurements import PoseMeasurement, PositionMeasurement, VelocityMeasurement
+from fusionkit.core.filters.measurements import (
+    PoseMeasurement,
+    PositionMeasurement,
+    VelocityMeasurement,
+    VisualPoseMeasurement,
+)
 from fusionkit.core.node import NodeContext
 from fusionkit.core.state import State, imu_state_layout
 from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, Record, TwistEstimate
@@ -105,6 +110,7 @@ class FusionEkf:
         self._last_seen: dict[str, int] = {}
         self._timed_out: set[str] = set()
         self._warned: set[str] = set()
+        self._rejections: dict[str, int] = {}
         self._n_imu = 0
         self._still = _Stillness(config.zupt.window, config.zupt.accel_std_m_s2, config.zupt.gyro_rad_s)
         self._still_count = 0
@@ -128,9 +134,9 @@ class FusionEkf:
         T = self.T_imu_sensor[port]
         if src.model in ("pose", "visual_pose"):
             # map block chosen per record (frame_id) for visual poses; this one serves dims and gating
-            return PoseMeasurement(self.layout, src.measures, T,
-                                   map_block="vmap0" if src.model == "visual_pose" and self.c.max_visual_maps
-                                   else None, scaled=src.model == "visual_pose" and self.c.max_visual_maps > 0)
+            if src.model == "visual_pose" and self.c.max_visual_maps:
+                return VisualPoseMeasurement(self.layout, src.measures, T, "vmap0")
+            return PoseMeasurement(self.layout, src.measures, T)
         if src.model in ("position", "gps"):
             return PositionMeasurement(self.layout, src.measures, T[:3, 3])
         return VelocityMeasurement(self.layout, [m for m in src.measures], frame=src.velocity_frame)
@@ -217,8 +223,12 @@ class FusionEkf:
         if meas is None:
             return
         t_ns, m = meas
+        if self._rejections.get(port, 0) >= src.max_consecutive_rejections and m.gate is not None:
+            m.gate = None
+            self.ctx.count(f"{port}_gate_overrides")
         result = self.engine.measure(t_ns, m)
         self.ctx.count(f"{port}_{result}")
+        self._rejections[port] = self._rejections.get(port, 0) + 1 if result == "rejected" else 0
         if result == "too_old":
             self._warn_once(f"{port}:old", "source %r: measurement older than max_lag_s dropped", port)
 
@@ -316,7 +326,7 @@ class FusionEkf:
             vm = self._vmaps[rec.frame_id] = _VisualMap(f"vmap{len(self._vmaps)}", z[0].copy(), deque())
             self.ctx.count("visual_maps")
             self.ctx.log.info("visual map %r tied to the world as %s at t_ns=%d", rec.frame_id, vm.block, rec.t_ns)
-            model = PoseMeasurement(self.layout, src.measures, T, map_block=vm.block, scaled=True)
+            model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
             z0 = (np.zeros(3), z[1])
             m = Measurement(port, model, z0, self._noise(src, model, rec.covariance, "pose"), None)
             m.on_apply = self._map_initializer(vm.block, T, src)
@@ -324,21 +334,27 @@ class FusionEkf:
             return rec.t_ns, m
         z_rel = (z[0] - vm.origin, z[1])
         self._visual_still(vm, rec.t_ns, z_rel[0], src)
-        model = PoseMeasurement(self.layout, src.measures, T, map_block=vm.block, scaled=True)
+        model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
         return rec.t_ns, Measurement(port, model, z_rel, self._noise(src, model, rec.covariance, "pose"), gate)
 
     def _visual_still(self, vm: _VisualMap, t_ns: int, z_p: F, src: SourceConfig) -> None:
-        """Zero-velocity update when the tracker has not moved beyond its noise over a window."""
+        """Zero-velocity update when the tracker's velocity, fitted over a window, is below 3 sigma of
+        what its noise allows (works before the scale is known: it is a test on visual units)."""
         assert self.engine is not None
         w = self.c.init.visual_still_window_s * 1e9
         win = vm.window
         win.append((t_ns, z_p.copy()))
         while win and win[0][0] < t_ns - w:
             win.popleft()
-        if len(win) < 3 or win[-1][0] - win[0][0] < 0.8 * w:
+        n = len(win)
+        if n < 5 or win[-1][0] - win[0][0] < 0.8 * w:
             return
-        spread = float(np.max(np.linalg.norm(np.array([p for _, p in win]) - z_p, axis=1)))
-        if spread < 3.0 * src.position_std_m:
+        t = np.array([(ti - win[0][0]) * 1e-9 for ti, _ in win])
+        P = np.array([p for _, p in win])
+        tc = t - t.mean()
+        v = (tc @ (P - P.mean(axis=0))) / float(tc @ tc)  # least-squares velocity, visual units/s
+        sigma_v = src.position_std_m / np.sqrt(float(tc @ tc))
+        if float(np.linalg.norm(v)) < 3.0 * sigma_v:
             Rz = np.eye(3) * self.c.zupt.velocity_std_m_s**2
             self.engine.measure(t_ns, Measurement("visual_still", self._zupt_model, np.zeros(3), Rz, None))
             self.ctx.count("visual_still_updates")
@@ -400,5 +416,5 @@ class FusionEkf:
         self.ctx.count("updates_accepted", st.accepted)
         self.ctx.count("updates_rejected", st.rejected)
         self.ctx.count("replays", st.replayed)
-        self.ctx.log.info("end: scale %.5f visual units/m, ba %s, bg %s", float(x["scale"][0]),
+        self.ctx.log.info("end: scale %.5f visual units per m, ba %s, bg %s", float(x["scale"][0]),
                           np.round(x["ba"], 4), np.round(x["bg"], 5))

@@ -10,7 +10,12 @@ from filterpy.kalman import KalmanFilter
 from fusionkit.core.filters import ErrorStateEKF, ErrorStateUKF, chi2_gate, make_filter
 from fusionkit.core.filters.base import numeric_measurement_jacobian, numeric_process_jacobian
 from fusionkit.core.filters.inertial import ImuInput, ImuNoise, ImuProcessModel
-from fusionkit.core.filters.measurements import PoseMeasurement, PositionMeasurement, VelocityMeasurement
+from fusionkit.core.filters.measurements import (
+    PoseMeasurement,
+    PositionMeasurement,
+    VelocityMeasurement,
+    VisualPoseMeasurement,
+)
 from fusionkit.core.frames import exp_so3
 from fusionkit.core.state import Block, State, StateLayout, imu_state_layout
 from fusionkit.sim.motion import helmet_walk
@@ -111,8 +116,9 @@ def test_measurement_jacobians_match_central_differences() -> None:
         VelocityMeasurement(lay, frame="world"),
         VelocityMeasurement(lay, ("vx", "vy"), frame="body"),
         PoseMeasurement(lay, T_imu_sensor=T),
-        PoseMeasurement(lay, T_imu_sensor=T, map_block="vmap0", scaled=True),
-        PoseMeasurement(lay, ("x", "y", "z"), T_imu_sensor=T, map_block="vmap0", scaled=True),
+        PoseMeasurement(lay, T_imu_sensor=T, map_block="vmap0"),
+        VisualPoseMeasurement(lay, T_imu_sensor=T),
+        VisualPoseMeasurement(lay, ("x", "y", "z"), T_imu_sensor=T),
     ]
     for m in models:
         H = m.jacobian(x)
@@ -182,7 +188,7 @@ def test_joseph_update_keeps_covariance_symmetric_positive() -> None:
     x = _random_state(rng)
     flt = ErrorStateEKF(x, np.eye(x.layout.size) * 0.1)
     model = ImuProcessModel(x.layout, ImuNoise())
-    m = PoseMeasurement(x.layout, map_block="vmap0", scaled=True)
+    m = PoseMeasurement(x.layout, map_block="vmap0")
     for _ in range(200):
         flt.predict(model, ImuInput(rng.normal(size=3), rng.normal(size=3) + np.array([0.0, 0.0, 9.81])), 0.005)
         z = m.predict(flt.x)

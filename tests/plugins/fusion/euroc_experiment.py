@@ -11,19 +11,23 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from fusionkit.core.node import NodeContext
 from fusionkit.core.types import ImuSample, PoseEstimate, Record
 from fusionkit.plugins.fusion.config import FusionConfig
 from fusionkit.plugins.fusion.node import FusionEkf
 
-SCALE = 0.37
+MEASURES: list[str] = ["x", "y", "z", "roll", "pitch", "yaw"]
+STILL_S = 1.0  #: visual stillness window, s
+GYRO_N = 1.6968e-4  #: EuRoC imu0/sensor.yaml
+SCALE = 0.37  #: visual units per metre of the stand-in tracker
 
 
 @dataclass
 class EurocResult:
     t_s: np.ndarray  # time since the first IMU sample, s
-    scale: np.ndarray  # estimated scale after each visual update
+    scale: np.ndarray  # estimated scale (visual units per metre) after each visual update
     t_motion_s: float  # truth speed first above 0.1 m/s
     t_first_visual_s: float
     t_converged_s: float  # scale within 1 % from then on
@@ -42,27 +46,28 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
     rng = np.random.default_rng(seed)
     cfg = FusionConfig.model_validate({
         "filter": filter_kind,
-        # EuRoC imu0/sensor.yaml noise figures
-        "accel_noise_density": 2.0e-3, "gyro_noise_density": 1.6968e-4,
+        # EuRoC imu0/sensor.yaml noise figures, except the accelerometer's white noise: the rotors shake
+        # the IMU (accel-norm std 0.3 m/s^2 on the ground, 1.4-2.2 in flight, at 200 Hz), far above the
+        # datasheet's 2e-3 m/s^2/sqrt(Hz)
+        "accel_noise_density": 0.08, "gyro_noise_density": GYRO_N,
         "accel_random_walk": 3.0e-3, "gyro_random_walk": 1.9393e-5,
         "max_visual_maps": 1,
-        "init": {"mode": "static", "static_samples": 200, "scale": 1.0, "scale_std": 1.0,
-                 "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01},
-        "sources": {"pose_vis": {"model": "visual_pose", "measures": ["x", "y", "z", "roll", "pitch", "yaw"],
+        "init": {"mode": "static", "static_samples": 200, "visual_still_window_s": STILL_S,
+                 "scale": 1.0, "scale_std": 1.0, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01},
+        "sources": {"pose_vis": {"model": "visual_pose", "measures": MEASURES,
                                  "position_std_m": 0.01, "rotation_std_rad": 0.03}},
     })
     out: list[tuple[str, Record]] = []
     ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)))
     node = FusionEkf("fusion", cfg, ctx)
-    from scipy.spatial.transform import Rotation
-
     vis = []
     for row in gt:
         t = int(row[0])
         if t > t_end:
             break
         p = SCALE * row[1:4] + rng.normal(scale=0.01, size=3)
-        R = Rotation.from_quat([row[5], row[6], row[7], row[4]]) * Rotation.from_rotvec(rng.normal(scale=0.01, size=3))
+        noise = Rotation.from_rotvec(rng.normal(scale=0.01, size=3))
+        R = Rotation.from_quat([row[5], row[6], row[7], row[4]]) * noise
         vis.append((t, PoseEstimate(t, p, R.as_quat(), "vmap_euroc", "imu")))
     i_vis = 0
     t_s, scale = [], []
@@ -102,7 +107,7 @@ if __name__ == "__main__":
     r = run(root, seconds, kind)
     print(f"{kind}: {seconds:.0f} s of V1_01 in {time.perf_counter() - w0:.1f} s wall")
     print(f"motion starts at {r.t_motion_s:.2f} s; first visual update at {r.t_first_visual_s:.2f} s")
-    print(f"scale within 1% of {SCALE} from {r.t_converged_s:.2f} s on "
+    print(f"scale within 1% of {SCALE:.5f} units/m from {r.t_converged_s:.2f} s on "
           f"({r.t_converged_s - r.t_motion_s:.2f} s after motion starts); final {r.scale[-1]:.5f} "
           f"(error {100 * (r.scale[-1] / SCALE - 1):+.3f} %)")
     print(f"accel bias est {np.round(r.ba_est, 4)} truth {np.round(r.ba_truth, 4)} "

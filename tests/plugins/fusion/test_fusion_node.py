@@ -119,8 +119,7 @@ def test_visual_scale_on_simulated_walk() -> None:
     node, _, ctx = _node(
         {"pose_vis": {"model": "visual_pose", "measures": ["x", "y", "z"], "position_std_m": 0.01}},
         max_visual_maps=1, zupt={"enabled": False},
-        init={"static_samples": 200, "scale": 1.0, "scale_std": 1.0, "gyro_bias_std_rad_s": 0.001,
-              "tilt_std_rad": 0.01, "visual_still_window_s": 1000.0})
+        init={"static_samples": 200, "scale": 1.0, "scale_std": 2.0, "visual_still_window_s": 1000.0})
     rng = np.random.default_rng(0)
     t = np.arange(0.0, 12.0, 0.005)
     gy, sf = mo.gyro(t), mo.specific_force(t)
@@ -131,6 +130,6 @@ def test_visual_scale_on_simulated_walk() -> None:
             node.process("pose_vis", PoseEstimate(tn, p, mo.rotation(ti).as_quat().reshape(4), "vm", "imu"))
         node.process("imu", ImuSample(tn, gy[i], sf[i]))
     assert node.engine is not None
-    s = float(node.engine.flt.x["scale"][0])
+    s = float(node.engine.flt.x["scale"][0])  # visual units per metre
     assert abs(s / 0.37 - 1.0) < 0.03
     assert ctx.counters["visual_maps"] == 1
