@@ -1,0 +1,45 @@
+# Hector-style 2D LIDAR SLAM on a CARMEN log: scan matching alone, no odometry.
+# Run:  fusionkit run configs/lidar_hector.yaml --input ../shared/data/carmen_2d_laser/intel-corrected.log.gz \
+#         --output runs/lidar_intel
+# Writes DIR/trajectory.tum (z = 0, yaw-only orientation), DIR/truth.tum (the log's corrected poses,
+# never shown to the matcher), DIR/map.pgm + DIR/map.yaml (ROS map_server pair), DIR/map.png, DIR/run.json.
+# For a bag with sensor_msgs/LaserScan, change the reader and the stream's source topic.
+name: lidar_hector                     # a name for reports and run.json
+description: scan-to-map matching (Gauss-Newton, correlative seed) into a multi-resolution occupancy grid
+input:
+  reader: carmen                       # CARMEN .log or .log.gz (FLASER / ROBOTLASER1 / ODOM lines)
+  params:
+    flaser_fov_deg: 180.0              # FLASER scans span 180 deg, right (-90) to left (+90)
+    no_return_m: 80.0                  # ranges >= 80 m are "no return" (the logs write 81.9 m), metres
+    poses: auto                        # "corrected" in the file name: the poses are a reference (truth)
+    timestamps: auto                   # index-timed when the log's times are unusable (CSAIL)
+  streams:
+    laser: {type: laser, source: laser}  # one LaserScan per FLASER line, frame 'laser'
+  frames: [laser]                      # the reader provides base_link -> laser (PARAM robot_frontlaser_offset)
+frames: []                             # nothing else: the laser extrinsic comes from the log
+nodes:
+  hector:
+    plugin: hector_lidar               # `fusionkit schema hector_lidar` lists every parameter
+    inputs: {laser: laser}             # optional ports: imu (attitude for levelling), prior (pose)
+    outputs: {pose: lidar_pose}        # 2D pose with the Hessian covariance (x, y, yaw)
+    params:
+      resolution_m: 0.05               # finest cell, metres; levels double it (0.05, 0.1, 0.2)
+      levels: 3                        # map levels, coarse to fine for Gauss-Newton
+      map_update_distance_m: 0.1       # add a scan to the map after moving this far, metres
+      map_update_angle_rad: 0.1        # ... or turning this much, radians
+      max_range_m: 30.0                # beams longer than this are ignored, metres
+      search: always                   # sparse logs (a scan per 0.7-1 m, 20-80 deg turns): always seed
+                                       # Gauss-Newton with the correlative search
+      search_window_m: 1.2             # +- translation searched around the prediction, metres
+      search_window_rad: 1.4           # +- rotation searched (80 deg), radians
+      search_step_rad: 0.02            # rotation step of the search, radians
+      search_candidates: 4             # Gauss-Newton runs from the 4 best distinct seeds; best match wins
+      search_motion_penalty: 0.1       # score (0..1) lost per metre / radian away from the prediction
+      motion_model: constant_velocity  # prediction: repeat the last scan-to-scan motion
+      attitude: "off"                  # (quoted: YAML reads a bare off as false) a wheeled robot: the scanner is level, no IMU in the log
+      write_map: true                  # map.pgm / map.yaml / map.png in the run directory
+      map_frame: map                   # poses are T_map_base_link
+      body_frame: base_link            # the robot's frame
+      laser_frame: laser               # T_base_link_laser from the reader's frames
+output:
+  trajectory: lidar_pose               # written to DIR/trajectory.tum as produced
