@@ -7,6 +7,10 @@
 * Frames per second from an EuRoC folder: ``EurocReader.iter_stream("cam0")`` against a bare
   ``cv2.imread(..., IMREAD_GRAYSCALE)`` loop over the same ``data.csv`` rows (euroc_v101_micro).
 
+"open + read" includes opening the recording (sensor.yaml files, bag metadata); "read" times only the
+iteration of an already opened reader (the baseline loops still open their file: the rosbags loop its
+bag, the imread loop its data.csv).
+
 Run: ``.venv/bin/python benchmarks/bench_io.py [--repeats 5]``.  Each figure is the median over the
 repeats; ours and the baseline alternate, so machine load hits both alike.  Ratio = ours / baseline
 throughput (1.0 = no overhead).
@@ -21,6 +25,7 @@ import tempfile
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 HERE = Path(__file__).resolve().parent
 
@@ -65,11 +70,16 @@ def bare_rosbags(path: Path) -> int:
     return n
 
 
-def ours_rosbag(path: Path) -> int:
+def open_rosbag(path: Path) -> Any:
     from fusionkit.plugins.rosbag.config import RosbagConfig
     from fusionkit.plugins.rosbag.reader import RosbagReader
 
-    reader = RosbagReader(str(path), RosbagConfig(topics={"imu": "/imu/data"}))
+    return RosbagReader(str(path), RosbagConfig(topics={"imu": "/imu/data"}))
+
+
+def ours_rosbag(path: Path, reader: Any = None) -> int:
+    """Open (unless ``reader`` is given) and read every IMU record."""
+    reader = reader if reader is not None else open_rosbag(path)
     return sum(1 for _ in reader.iter_stream("imu"))
 
 
@@ -86,11 +96,17 @@ def bare_imread(root: Path) -> int:
     return n
 
 
-def ours_euroc(root: Path) -> int:
+def open_euroc(root: Path) -> Any:
     from fusionkit.plugins.euroc.config import EurocConfig
     from fusionkit.plugins.euroc.reader import EurocReader
 
-    return sum(1 for _ in EurocReader(str(root), EurocConfig()).iter_stream("cam0"))
+    return EurocReader(str(root), EurocConfig())
+
+
+def ours_euroc(root: Path, reader: Any = None) -> int:
+    """Open (unless ``reader`` is given: then only the frames are read) and decode every cam0 frame."""
+    reader = reader if reader is not None else open_euroc(root)
+    return sum(1 for _ in reader.iter_stream("cam0"))
 
 
 def side_by_side(ours: Callable[[], int], base: Callable[[], int], repeats: int, inner: int = 1
@@ -122,9 +138,16 @@ def main(argv: list[str] | None = None) -> int:
         bags = make_ros2_imu_bags(bag1, Path(tmp))
         for name, path in bags.items():
             o, b, n = side_by_side(lambda p=path: ours_rosbag(p), lambda p=path: bare_rosbags(p), args.repeats)
-            rows.append((f"IMU msgs/s, ROS 2 {name} bag ({n} msgs)", o, b))
+            rows.append((f"IMU msgs/s, ROS 2 {name} bag, open + read ({n} msgs)", o, b))
+            opened = open_rosbag(path)
+            o, b, n = side_by_side(lambda p=path, r=opened: ours_rosbag(p, r), lambda p=path: bare_rosbags(p),
+                                   args.repeats)
+            rows.append((f"IMU msgs/s, ROS 2 {name} bag, read ({n} msgs)", o, b))
     o, b, n = side_by_side(lambda: ours_euroc(euroc), lambda: bare_imread(euroc), args.repeats, inner=5)
-    rows.append((f"EuRoC frames/s, cam0 752x480 ({n} frames)", o, b))
+    rows.append((f"EuRoC frames/s, cam0 752x480, open + read ({n} frames)", o, b))
+    opened_e = open_euroc(euroc)
+    o, b, n = side_by_side(lambda: ours_euroc(euroc, opened_e), lambda: bare_imread(euroc), args.repeats, inner=5)
+    rows.append((f"EuRoC frames/s, cam0 752x480, read ({n} frames)", o, b))
     w = max(len(r[0]) for r in rows)
     print(f"{'figure':<{w}}  {'fusionkit':>10}  {'baseline':>10}  {'ratio':>6}")
     for label, o, b in rows:
