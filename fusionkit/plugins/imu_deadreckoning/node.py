@@ -229,27 +229,31 @@ class ImuDeadReckoning:
         self._n += n
         if first >= n:
             return
+        sel = np.arange(first, n, d)
+        t_sel = res.t_ns[sel]
+        # covariance at each emitted sample: linear in time between the batch's start and end
         span = max(1, int(res.t_ns[-1] - res.t_ns[0]) + 1)
-        t0 = int(res.t_ns[0])
-        gyro_var = self.c.gyro_noise_density ** 2
-        for k in range(first, n, d):
-            frac = (int(res.t_ns[k]) - t0 + 1) / span
-            P = res.P0 + (res.P1 - res.P0) * frac
-            q = res.q[k]
-            R = _rotmat(q)
-            cov = np.empty((6, 6))
-            cov[0:3, 0:3] = P[6:9, 6:9]
-            cov[0:3, 3:6] = P[6:9, 0:3] @ R
-            cov[3:6, 0:3] = cov[0:3, 3:6].T
-            cov[3:6, 3:6] = R.T @ P[0:3, 0:3] @ R
-            t = int(res.t_ns[k])
-            self.ctx.emit("pose", PoseEstimate(t, res.p[k].copy(), q.copy(), self.c.world_frame,
-                                               self.c.body_frame, cov, "ok"))
-            tw_cov = np.zeros((6, 6))
-            tw_cov[0:3, 0:3] = P[3:6, 3:6]
-            tw_cov[3:6, 3:6] = np.eye(3) * gyro_var
-            self.ctx.emit("twist", TwistEstimate(t, res.v[k].copy(), R @ res.w[k], self.c.world_frame,
-                                                 self.c.body_frame, tw_cov))
+        frac = (t_sel - res.t_ns[0] + 1) / span
+        P = res.P0[None] + (res.P1 - res.P0)[None] * frac[:, None, None]
+        q = res.q[sel]
+        R = _rotmats(q)
+        m = len(sel)
+        cov = np.empty((m, 6, 6))
+        cov[:, 0:3, 0:3] = P[:, 6:9, 6:9]
+        cov[:, 0:3, 3:6] = P[:, 6:9, 0:3] @ R
+        cov[:, 3:6, 0:3] = np.swapaxes(cov[:, 0:3, 3:6], 1, 2)
+        cov[:, 3:6, 3:6] = np.swapaxes(R, 1, 2) @ P[:, 0:3, 0:3] @ R
+        tw_cov = np.zeros((m, 6, 6))
+        tw_cov[:, 0:3, 0:3] = P[:, 3:6, 3:6]
+        idx = np.arange(3, 6)
+        tw_cov[:, idx, idx] = self.c.gyro_noise_density ** 2
+        p = res.p[sel]
+        v = res.v[sel]
+        w_world = np.einsum("kij,kj->ki", R, res.w[sel])
+        world, body, emit = self.c.world_frame, self.c.body_frame, self.ctx.emit
+        for i, t in enumerate(t_sel.tolist()):
+            emit("pose", PoseEstimate(t, p[i], q[i], world, body, cov[i], "ok"))
+            emit("twist", TwistEstimate(t, v[i], w_world[i], world, body, tw_cov[i]))
 
     # -- control ---------------------------------------------------------------------------------
 
@@ -325,10 +329,17 @@ class ImuDeadReckoning:
             self._apply_due(final=True)
 
 
-def _rotmat(q: np.ndarray) -> np.ndarray:
-    x, y, z, w = (float(v) for v in q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])
+def _rotmats(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices of unit quaternions (m, 4) xyzw -> (m, 3, 3)."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    R = np.empty((len(q), 3, 3))
+    R[:, 0, 0] = 1 - 2 * (y * y + z * z)
+    R[:, 0, 1] = 2 * (x * y - z * w)
+    R[:, 0, 2] = 2 * (x * z + y * w)
+    R[:, 1, 0] = 2 * (x * y + z * w)
+    R[:, 1, 1] = 1 - 2 * (x * x + z * z)
+    R[:, 1, 2] = 2 * (y * z - x * w)
+    R[:, 2, 0] = 2 * (x * z - y * w)
+    R[:, 2, 1] = 2 * (y * z + x * w)
+    R[:, 2, 2] = 1 - 2 * (x * x + y * y)
+    return R

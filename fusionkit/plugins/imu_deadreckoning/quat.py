@@ -43,19 +43,31 @@ def qexp(rotvec: F) -> F:
     return np.concatenate([rotvec * s[..., None], np.cos(0.5 * angle)[..., None]], axis=-1)
 
 
+def _left_matrices(q: F) -> F:
+    """``L(q)`` with ``q * p == L(q) @ p`` for each quaternion (n, 4) -> (n, 4, 4)."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    L = np.empty((len(q), 4, 4))
+    L[:, 0, 0], L[:, 0, 1], L[:, 0, 2], L[:, 0, 3] = w, -z, y, x
+    L[:, 1, 0], L[:, 1, 1], L[:, 1, 2], L[:, 1, 3] = z, w, -x, y
+    L[:, 2, 0], L[:, 2, 1], L[:, 2, 2], L[:, 2, 3] = -y, x, w, z
+    L[:, 3, 0], L[:, 3, 1], L[:, 3, 2], L[:, 3, 3] = -x, -y, -z, w
+    return L
+
+
 def qcumprod(q: F) -> F:
     """Inclusive prefix product ``q[0] * q[1] * ... * q[k]`` along axis 0 (Hillis-Steele scan).
 
-    ``log2(n)`` vectorised passes instead of ``n`` Python steps; the product is associative, so the
-    order of the factors is kept exactly.
+    ``log2(n)`` batched 4x4 matrix products (of the left-multiplication matrices) instead of ``n``
+    Python steps; the product is associative, so the order of the factors is kept exactly.  The
+    quaternion of ``L(a) L(b)`` is its last column, ``a * b * identity``.
     """
-    out = np.array(q, dtype=float, copy=True)
-    n = len(out)
+    M = _left_matrices(np.asarray(q, dtype=float))
+    n = len(M)
     s = 1
     while s < n:
-        out[s:] = qmul(out[:-s], out[s:])
+        M[s:] = np.matmul(M[:-s], M[s:])
         s *= 2
-    return out
+    return np.array(M[:, :, 3])
 
 
 def qnormalize(q: F) -> F:
