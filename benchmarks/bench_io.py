@@ -27,8 +27,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-HERE = Path(__file__).resolve().parent
-
 
 def _shared() -> Path:
     from fusionkit.testing.pytest_plugin import shared_data_root
