@@ -159,7 +159,9 @@ class Renderer:
     def geometry(self, T_world_cam: F64) -> tuple[Hit, F32]:
         """The hit of every pixel ray, and the world rays (N, 3), for the optical-frame pose given."""
         R = np.asarray(T_world_cam[:3, :3], np.float32)
-        D = (R @ self._rays_T).T  # a view whose columns are contiguous
+        r = self._rays_T
+        # three explicit rows (no BLAS call: its threads only get in the way here); columns contiguous
+        D = np.stack([R[i, 0] * r[0] + R[i, 1] * r[1] + R[i, 2] * r[2] for i in range(3)]).T
         hit = self.scene.intersect(np.asarray(T_world_cam[:3, 3], float), D)
         return hit, D
 

@@ -111,41 +111,79 @@ class RoomScene:
     def intersect(self, origin: NDArray[np.float64], D: F32) -> Hit:
         """First surface along unit rays ``D`` (N, 3) from ``origin`` (3,)."""
         o = [np.float32(x) for x in origin]
-        # a ray parallel to a plane gets a huge but finite, positive inverse: its hit is "far away"
+        # (np.where is slow on random masks: selections below are min/max and mask arithmetic)
         tiny = np.float32(1e-12)
-        Dc = [np.where(np.abs(D[:, a]) < tiny, tiny, D[:, a]) for a in range(3)]
+        Dc = []
+        for a in range(3):
+            d = np.array(D[:, a], dtype=np.float32)  # contiguous copy
+            small = np.abs(d) < tiny
+            if small.any():  # parallel to a plane: a huge but finite inverse, the hit is "far away"
+                d[small] = tiny
+            Dc.append(d)
         inv = [np.float32(1.0) / Dc[a] for a in range(3)]
         lo, hi = self.room.lo, self.room.hi
-        # inside the room: the exit plane of each axis, the nearest of the three
-        ts = [np.where(Dc[a] > 0, (hi[a] - o[a]) * inv[a], (lo[a] - o[a]) * inv[a]) for a in range(3)]
+        # inside the room: each axis is left through one of its two planes (the positive distance)
+        ts = [np.maximum((lo[a] - o[a]) * inv[a], (hi[a] - o[a]) * inv[a]) for a in range(3)]
         t = np.minimum(np.minimum(ts[0], ts[1]), ts[2])
-        surface = np.where(t == ts[0], np.where(Dc[0] > 0, 1, 0),
-                           np.where(t == ts[1], np.where(Dc[1] > 0, 3, 2),
-                                    np.where(Dc[2] > 0, 5, 4))).astype(np.int32)
+        is1 = t == ts[1]
+        is2 = (t == ts[2]) & ~is1
+        is0 = ~(is1 | is2)
+        side = (is0 & (Dc[0] > 0)) | (is1 & (Dc[1] > 0)) | (is2 & (Dc[2] > 0))
+        surface = 2 * (is1.astype(np.int32) + 2 * is2.astype(np.int32)) + side
+        # the cone that holds every ray: a box whose bounding sphere lies outside it is skipped, and
+        # only the rays inside the sphere's own cone are tested against the box (exact, no misses)
+        mean = np.array([float(Dc[a].mean()) for a in range(3)])
+        axis_d = mean / max(float(np.linalg.norm(mean)), 1e-12)
+        cos_bundle = float((Dc[0] * np.float32(axis_d[0]) + Dc[1] * np.float32(axis_d[1])
+                            + Dc[2] * np.float32(axis_d[2])).min())
+        half_bundle = float(np.arccos(np.clip(cos_bundle, -1.0, 1.0)))
+        origin_v = np.asarray(origin, float)
         for k, box in enumerate(self.furniture, start=1):
-            t1 = [(box.lo[a] - o[a]) * inv[a] for a in range(3)]
-            t2 = [(box.hi[a] - o[a]) * inv[a] for a in range(3)]
+            centre = 0.5 * (np.asarray(box.lo) + np.asarray(box.hi))
+            radius = 0.5 * float(np.linalg.norm(np.asarray(box.hi) - np.asarray(box.lo))) * 1.001
+            rel = centre - origin_v
+            dist = float(np.linalg.norm(rel))
+            if dist > radius:
+                half_box = float(np.arcsin(radius / dist))
+                to_box = float(np.arccos(np.clip(rel @ axis_d / dist, -1.0, 1.0)))
+                if to_box > half_bundle + half_box:
+                    continue  # the box is out of view
+                c = (rel / dist).astype(np.float32)
+                near = Dc[0] * c[0] + Dc[1] * c[1] + Dc[2] * c[2] >= np.float32(np.cos(half_box))
+                cand = np.flatnonzero(near)
+                Dk = [Dc[a][cand] for a in range(3)]
+                invk = [inv[a][cand] for a in range(3)]
+            else:
+                cand = np.arange(len(t))
+                Dk, invk = Dc, inv
+            if not len(cand):
+                continue
+            t1 = [(box.lo[a] - o[a]) * invk[a] for a in range(3)]
+            t2 = [(box.hi[a] - o[a]) * invk[a] for a in range(3)]
             tmin = [np.minimum(t1[a], t2[a]) for a in range(3)]
             tnear = np.maximum(np.maximum(tmin[0], tmin[1]), tmin[2])
             tfar = np.minimum(np.minimum(np.maximum(t1[0], t2[0]), np.maximum(t1[1], t2[1])),
                               np.maximum(t1[2], t2[2]))
-            hit = (tnear <= tfar) & (tnear > 0) & (tnear < t)
-            if not hit.any():
+            hit = (tnear <= tfar) & (tnear > 0) & (tnear < t[cand])
+            sel = np.flatnonzero(hit)
+            if not len(sel):
                 continue
-            idx = np.nonzero(hit)[0]
-            tn = tnear[idx]
-            ax = np.where(tn == tmin[0][idx], 0, np.where(tn == tmin[1][idx], 1, 2))
-            d_ax = np.choose(ax, [Dc[0][idx], Dc[1][idx], Dc[2][idx]])
-            side = (d_ax < 0).astype(np.int32)  # entering through the hi face when moving towards -axis
+            idx = cand[sel]
+            tn = tnear[sel]
+            ax = np.where(tn == tmin[0][sel], 0, np.where(tn == tmin[1][sel], 1, 2))
+            d_ax = np.choose(ax, [Dk[0][sel], Dk[1][sel], Dk[2][sel]])
+            entering_hi = (d_ax < 0).astype(np.int32)  # moving towards -axis enters through the hi face
             t[idx] = tn
-            surface[idx] = 6 * k + 2 * ax + side
+            surface[idx] = 6 * k + 2 * ax + entering_hi
         axis = self.axis[surface]
+        m0 = (axis == 0).astype(np.float32)
+        m1 = (axis == 1).astype(np.float32)
+        m2 = (axis == 2).astype(np.float32)
         px, py, pz = (o[a] + t * Dc[a] for a in range(3))
-        u = np.where(axis == 0, py, px)
-        v = np.where(axis == 2, py, pz)
-        cos = np.abs(np.where(axis == 0, Dc[0], np.where(axis == 1, Dc[1], Dc[2])))
-        return Hit(t.astype(np.float32), surface, u.astype(np.float32), v.astype(np.float32),
-                   cos.astype(np.float32))
+        u = px + m0 * (py - px)
+        v = pz + m2 * (py - pz)
+        cos = np.abs(Dc[0] * m0 + Dc[1] * m1 + Dc[2] * m2)
+        return Hit(t, surface.astype(np.int32), u, v, cos)
 
     def shade(self, hit: Hit, footprint_m: F32) -> F32:
         """Grey level (0..255, before exposure) of each hit."""

@@ -106,13 +106,17 @@ class TextureAtlas:
         self.n_levels = len(levels)
         self.offsets = np.cumsum([0] + [lv.size for lv in levels[:-1]]).astype(np.int64)
         self.flat = np.concatenate([lv.ravel() for lv in levels]).astype(np.float32)
+        # per-level tables (int32 indexing: the pyramid has fewer than 2**31 texels)
+        self._side = np.array([size >> k for k in range(self.n_levels)], np.int32)
+        self._inv = np.array([1.0 / (self.texel_m * 2**k) for k in range(self.n_levels)], np.float32)
+        self._base = self.offsets.astype(np.int32)
 
     def sample(self, u_m: F32, v_m: F32, footprint_m: F32) -> F32:
         """Grey level (0..255) at surface coordinates ``(u_m, v_m)`` seen with a pixel footprint."""
-        lvl = np.log2(np.maximum(footprint_m, 1e-9) * np.float32(1.0 / self.texel_m))
-        lvl = np.clip(lvl + np.float32(0.5), 0, self.n_levels - 1).astype(np.int64)
-        side = (self.size >> lvl).astype(np.int64)
-        inv = (np.float32(1.0 / self.texel_m) / (1 << lvl)).astype(np.float32)
+        lvl = np.log2(np.maximum(footprint_m, np.float32(1e-9)) * np.float32(1.0 / self.texel_m))
+        lvl = np.clip(lvl + np.float32(0.5), 0, self.n_levels - 1).astype(np.int32)
+        side = self._side[lvl]
+        inv = self._inv[lvl]
         x = u_m * inv - np.float32(0.5)
         y = v_m * inv - np.float32(0.5)
         x0 = np.floor(x)
@@ -120,13 +124,12 @@ class TextureAtlas:
         fx = x - x0
         fy = y - y0
         mask = side - 1
-        ix0 = x0.astype(np.int64) & mask
-        iy0 = y0.astype(np.int64) & mask
+        ix0 = x0.astype(np.int32) & mask
+        iy0 = y0.astype(np.int32) & mask
         ix1 = (ix0 + 1) & mask
         iy1 = (iy0 + 1) & mask
-        base = self.offsets[lvl]
-        r0 = base + iy0 * side
-        r1 = base + iy1 * side
+        r0 = self._base[lvl] + iy0 * side
+        r1 = r0 + (iy1 - iy0) * side
         f = self.flat
         top = f[r0 + ix0] * (1 - fx) + f[r0 + ix1] * fx
         bot = f[r1 + ix0] * (1 - fx) + f[r1 + ix1] * fx

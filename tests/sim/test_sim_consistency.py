@@ -132,3 +132,40 @@ def test_lidar_range_to_known_walls_matches_geometry() -> None:
     # a beam at 30 degrees meets the +x wall at (4 - x) / cos(30)
     assert r[np.argmin(np.abs(ang - np.radians(30)))] == pytest.approx((4.0 - x) / np.cos(np.radians(30)),
                                                                        abs=1e-3)
+
+
+def _reference_room_hits(scene: object, o: np.ndarray, D: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Brute force in float64: every face plane of every box, the nearest hit inside its face."""
+    best_t = np.full(len(D), np.inf)
+    best_s = np.full(len(D), -1)
+    for k, box in enumerate(scene.boxes):  # type: ignore[attr-defined]
+        lo, hi = np.asarray(box.lo), np.asarray(box.hi)
+        for axis in range(3):
+            for side, plane in enumerate((lo[axis], hi[axis])):
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t = (plane - o[axis]) / D[:, axis]
+                p = o + t[:, None] * D
+                others = [a for a in range(3) if a != axis]
+                inside = np.all([(p[:, a] >= lo[a] - 1e-9) & (p[:, a] <= hi[a] + 1e-9) for a in others], axis=0)
+                ok = inside & (t > 1e-9) & (t < best_t)
+                best_t[ok] = t[ok]
+                best_s[ok] = 6 * k + 2 * axis + side
+    return best_t, best_s
+
+
+def test_ray_casting_with_view_culling_equals_brute_force() -> None:
+    scene = room_scene(0)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        o = rng.uniform([-2.5, -2.5, 0.8], [2.5, 2.5, 2.2])
+        axis = Rotation.from_rotvec(rng.normal(0, 1.5, 3))
+        # a camera-like bundle (60 degree cone) and a full sphere of rays (as a LIDAR fan would reach)
+        cone = axis.apply(np.column_stack([rng.uniform(-0.6, 0.6, (20000, 2)), np.ones(20000)]))
+        sphere = rng.normal(size=(20000, 3))
+        for D in (cone, sphere):
+            D = D / np.linalg.norm(D, axis=1, keepdims=True)
+            hit = scene.intersect(o, D.astype(np.float32))
+            t_ref, s_ref = _reference_room_hits(scene, o, D)
+            same = hit.surface == s_ref
+            assert same.mean() > 0.999  # only rays grazing an edge may differ
+            assert np.allclose(hit.t_m[same], t_ref[same], rtol=1e-4, atol=1e-4)
