@@ -139,11 +139,16 @@ class GridLevel:
         frac = k / steps[beam]
         px = o[0] + d[beam, 0] * frac
         py = o[1] + d[beam, 1] * frac
-        free = np.unique(np.floor(py).astype(np.intp) * nx + np.floor(px).astype(np.intp))
+        free_idx = np.floor(py).astype(np.intp) * nx + np.floor(px).astype(np.intp)
         occ_cells = np.floor(e[hit]).astype(np.intp)
-        occ = np.unique(occ_cells[:, 1] * nx + occ_cells[:, 0])
-        free = np.setdiff1d(free, occ, assume_unique=True)
+        occ_idx = occ_cells[:, 1] * nx + occ_cells[:, 0]
         flat = self.logodds.reshape(-1)
+        # each cell once per update, a hit winning over a pass (marks, not sorting: cheaper for long rays)
+        mark = np.zeros(flat.shape, np.int8)
+        mark[free_idx] = 1
+        mark[occ_idx] = 2
+        free = np.flatnonzero(mark == 1)
+        occ = np.flatnonzero(mark == 2)
         flat[free] = np.maximum(flat[free] + self.l_free, -self.l_clamp)
         flat[occ] = np.minimum(flat[occ] + self.l_occ, self.l_clamp)
         self._prob = None
