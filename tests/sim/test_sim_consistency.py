@@ -38,10 +38,11 @@ def _integrate(t_ns: np.ndarray, gyro: np.ndarray, acc: np.ndarray, p0: np.ndarr
     return np.array(out)
 
 
-@pytest.mark.parametrize(("pattern", "mode"), [("circle_in", "walk"), ("erratic", "cart")])
-def test_noise_free_imu_integrates_to_truth_within_1cm_over_10s(pattern: str, mode: str) -> None:
+@pytest.mark.parametrize(("pattern", "mode", "rate"), [("circle_in", "walk", 200.0), ("erratic", "cart", 200.0),
+                                                    ("square_cw", "walk", 400.0)])
+def test_noise_free_imu_integrates_to_truth_within_1cm_over_10s(pattern: str, mode: str, rate: float) -> None:
     rec = simulate("room", pattern, seconds=10.0, seed=3, mode=mode, still_s=1.0,
-                   **_ideal(**{"imu.rate_hz": 400.0}))
+                   **_ideal(**{"imu.rate_hz": rate}))
     t_ns = rec.imu.t_ns
     t = rec.t_s(t_ns)
     m = rec.motion

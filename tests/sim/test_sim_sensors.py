@@ -129,3 +129,29 @@ def test_fisheye_model_inverts_exactly_and_renders() -> None:
                                                               "camera.width": 188, "camera.height": 120})
     img = rec.image(0)
     assert img.shape == (120, 188) and img.std() > 20
+
+
+def test_exposure_swing_and_glare_change_the_image() -> None:
+    base = {"lidar.enabled": False, "camera.width": 188, "camera.height": 120, "camera.noise_sigma": 0.0}
+    steady = simulate("room", "static", seconds=4.0, seed=0, mode="cart", **base)
+    swing = simulate("room", "static", seconds=4.0, seed=0, mode="cart",
+                     **base, **{"camera.gain_variation": 0.4, "camera.gain_period_s": 4.0})
+    m_steady = [float(steady.image(i).mean()) for i in (0, 20, 60)]
+    m_swing = [float(swing.image(i).mean()) for i in (0, 20, 60)]
+    assert max(m_steady) - min(m_steady) < 0.5                    # nothing moves, nothing changes
+    assert m_swing[1] > 1.25 * m_steady[1]                        # a quarter period in: 40 % brighter
+    assert m_swing[2] < 0.8 * m_steady[2]                         # three quarters: darker
+    up = {**base, "camera.pitch_down_deg": -80.0}                 # looking at the ceiling light
+    plain = simulate("room", "static", seconds=1.0, seed=0, mode="cart", **up)
+    glare = simulate("room", "static", seconds=1.0, seed=0, mode="cart", **up, **{"camera.glare": 0.5})
+    assert glare.image(0).mean() > plain.image(0).mean() + 20
+
+
+def test_tilted_lidar_sees_the_floor_ahead() -> None:
+    rec = simulate("room", "static", seconds=1.0, seed=0, mode="cart",
+                   **{**QUIET, "lidar.enabled": True, "lidar.tilt_deg": 30.0, "lidar.range_noise_m": 0.0})
+    scan = rec.laser
+    assert scan is not None
+    T_wl = rec.T_world_body(int(scan.t_ns[0])) @ rec.extrinsics["scan0"]
+    ahead = scan.ranges_m[0][len(scan.ranges_m[0]) // 2]             # the beam straight ahead
+    assert ahead == pytest.approx(T_wl[2, 3] / np.sin(np.radians(30.0)), abs=1e-4)
