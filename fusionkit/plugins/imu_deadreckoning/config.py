@@ -31,8 +31,12 @@ class DeadReckoningConfig(StrictModel):
     still_window: int = Field(40, ge=2, description="Samples in the stationarity detector's window")
     still_accel_std_m_s2: float = Field(0.08, gt=0, description="Still if the window's accel-norm std is below, "
                                                                 "m/s^2")
-    still_gyro_rad_s: float = Field(0.05, gt=0, description="Still if the window's mean bias-corrected gyro norm "
-                                                            "is below, rad/s")
+    still_gyro_rad_s: float = Field(1.0, gt=0, description="Still (zero velocity) if the window's mean "
+                                                           "bias-corrected gyro norm is also below, rad/s: a "
+                                                           "head turning in place does not move")
+    rebias_gyro_rad_s: float = Field(0.05, gt=0, description="Biases are re-estimated (and the start is "
+                                                             "calibrated) only on still windows whose mean "
+                                                             "rate is below this, rad/s")
     zupt_sigma_m_s: float = Field(0.01, gt=0, description="Standard deviation of a zero-velocity update, m/s")
     rebias_while_still: bool = Field(True, description="Re-estimate the gyro bias and the accelerometer bias "
                                                        "along gravity whenever still")

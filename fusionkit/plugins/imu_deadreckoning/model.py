@@ -49,7 +49,8 @@ class DrParams:
     zupt: bool = True
     still_window: int = 40
     still_accel_std_m_s2: float = 0.08
-    still_gyro_rad_s: float = 0.05
+    still_gyro_rad_s: float = 1.0
+    rebias_gyro_rad_s: float = 0.05
     zupt_sigma_m_s: float = 0.01
     rebias_while_still: bool = True
     bias_time_constant_s: float = 3.0
@@ -121,17 +122,20 @@ class DeadReckoner:
 
     # -- the batch update -----------------------------------------------------------------------
 
-    def _quiet(self, f: F, w: F) -> NDArray[np.bool_]:
-        """Whether the window of ``still_window`` samples *starting* at each sample is quiet.
+    def _quiet(self, f: F, w: F) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+        """Whether the window of ``still_window`` samples *starting* at each sample is quiet / calm.
 
-        Quiet: the spread of the specific-force norm and the mean bias-corrected rate are both small.
-        Entries whose window runs past the end are False.
+        Quiet (zero velocity): the spread of the specific-force norm is small and the mean
+        bias-corrected rate is below ``still_gyro_rad_s`` (a head turning in place is still).  Calm
+        (biases observable): quiet, and the mean rate is below ``rebias_gyro_rad_s`` too.  Entries
+        whose window runs past the end are False.
         """
         W = self.c.still_window
         n = len(f)
         out = np.zeros(n, dtype=bool)
+        calm = np.zeros(n, dtype=bool)
         if n < W:
-            return out
+            return out, calm
         fn = np.sqrt(np.einsum("ij,ij->i", f, f)) - self.c.gravity_m_s2
         wn = np.sqrt(np.einsum("ij,ij->i", w, w))
         c1 = np.concatenate([[0.0], np.cumsum(fn)])
@@ -141,7 +145,8 @@ class DeadReckoner:
         var_f = (c2[W:] - c2[:-W]) / W - mean_f * mean_f
         mean_w = (cw[W:] - cw[:-W]) / W
         out[: n - W + 1] = (var_f < self.c.still_accel_std_m_s2**2) & (mean_w < self.c.still_gyro_rad_s)
-        return out
+        calm[: n - W + 1] = out[: n - W + 1] & (mean_w < self.c.rebias_gyro_rad_s)
+        return out, calm
 
     def integrate(self, t_ns: NDArray[np.int64], gyro: F, accel: F, q_ins: F | None = None,
                   *, final: bool = False) -> BatchResult | None:
@@ -164,11 +169,15 @@ class DeadReckoner:
         wc_all = gyro - self.bg
         fc_all = accel - self.ba
         use_still = c.zupt or c.rebias_while_still
-        quiet = self._quiet(fc_all, wc_all) if use_still else np.zeros(len(t_ns), dtype=bool)
+        if use_still:
+            quiet, calm = self._quiet(fc_all, wc_all)
+        else:
+            quiet = calm = np.zeros(len(t_ns), dtype=bool)
         W = c.still_window
         n = len(t_ns) if final else max(0, len(t_ns) - (W - 1))
         if final and use_still and len(t_ns) >= W:
             quiet[len(t_ns) - W + 1:] = quiet[len(t_ns) - W]
+            calm[len(t_ns) - W + 1:] = calm[len(t_ns) - W]
         if n < len(t_ns):
             self._tail = (t_ns[n:], gyro[n:], accel[n:], None if q_ins is None else q_ins[n:])
         else:
@@ -176,7 +185,7 @@ class DeadReckoner:
         if n == 0:
             return None
         t_ns = t_ns[:n]
-        wc, fc, still = wc_all[:n], fc_all[:n], quiet[:n]
+        wc, fc, still, calm = wc_all[:n], fc_all[:n], quiet[:n], calm[:n]
         dt = np.diff(np.concatenate([[self.t_ns], t_ns])).astype(float) * 1e-9
         if c.use_ins_attitude and q_ins is not None:
             q = qnormalize(q_ins[:n])
@@ -205,8 +214,8 @@ class DeadReckoner:
         self._w_prev, self._a_prev = wc[-1].copy(), a[-1].copy()
         if not c.use_ins_attitude:
             self._correct_tilt(a, dt, still)
-        if c.rebias_while_still and still.any():
-            self._rebias(wc[still], a[still], float(dt[still].sum()))
+        if c.rebias_while_still and calm.any():
+            self._rebias(wc[calm], a[calm], float(dt[calm].sum()))
         return BatchResult(np.asarray(t_ns), p, v, q, wc, still, P0, self.P.copy())
 
     def _correct_tilt(self, a: F, dt: F, still: NDArray[np.bool_]) -> None:

@@ -40,7 +40,7 @@ def params_from_config(c: DeadReckoningConfig) -> DrParams:
         gravity_m_s2=c.gravity_m_s2, tilt_time_constant_s=c.tilt_time_constant_s,
         still_tilt_time_constant_s=c.still_tilt_time_constant_s, tilt_accel_gate_m_s2=c.tilt_accel_gate_m_s2,
         zupt=c.zupt, still_window=c.still_window, still_accel_std_m_s2=c.still_accel_std_m_s2,
-        still_gyro_rad_s=c.still_gyro_rad_s, zupt_sigma_m_s=c.zupt_sigma_m_s,
+        still_gyro_rad_s=c.still_gyro_rad_s, rebias_gyro_rad_s=c.rebias_gyro_rad_s, zupt_sigma_m_s=c.zupt_sigma_m_s,
         rebias_while_still=c.rebias_while_still, bias_time_constant_s=c.bias_time_constant_s,
         gyro_noise_density=c.gyro_noise_density, accel_noise_density=c.accel_noise_density,
         use_ins_attitude=c.attitude_source == "ins")
@@ -124,7 +124,7 @@ class ImuDeadReckoning:
         W = np.array([s[1] for s in self._init])
         A = np.array([s[2] for s in self._init])
         still = (float(np.std(np.linalg.norm(A, axis=1))) < self.c.still_accel_std_m_s2
-                 and float(np.linalg.norm(W - W.mean(axis=0), axis=1).mean()) < self.c.still_gyro_rad_s)
+                 and float(np.linalg.norm(W - W.mean(axis=0), axis=1).mean()) < self.c.rebias_gyro_rad_s)
         timed_out = (t - self._t_first) * 1e-9 >= self.c.init_timeout_s
         if not still and not timed_out:
             return

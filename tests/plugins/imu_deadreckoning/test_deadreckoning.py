@@ -14,7 +14,10 @@ from fusionkit.errors import InputError
 from fusionkit.plugins.imu_deadreckoning.config import DeadReckoningConfig
 from fusionkit.plugins.imu_deadreckoning.node import ImuDeadReckoning
 from fusionkit.plugins.imu_deadreckoning.quat import qcumprod, qexp, qmul, qrotate, yaw_of
+from fusionkit.sim.config import ImuSim
 from fusionkit.sim.motion import helmet_walk
+from fusionkit.sim.patterns import make_motion
+from fusionkit.sim.sensors import sample_times_ns, simulate_imu
 from fusionkit.testing import check_node_contract
 
 RATE_HZ = 200.0
@@ -34,6 +37,16 @@ def sim_imu(seconds: float, still_s: float, *, seed: int = 0, noise: bool = True
         f = f + rng.normal(0, ACCEL_ND * np.sqrt(RATE_HZ), f.shape) + ACCEL_BIAS
     t_ns = np.round(t * 1e9).astype(np.int64)
     return m, t_ns, g, f
+
+
+def study_pattern(pattern: str, seconds: float, *, seed: int = 0, still_s: float = 2.0, **imu_overrides):
+    """A motion pattern of the 2016 study (issue 'Simulator'), worn while walking, with the
+    simulator's default IMU errors (noise, bias random walk, turn-on biases, scale, saturation)."""
+    m = make_motion(pattern, "walk", seconds=seconds, still_s=still_s, seed=seed)
+    c = ImuSim(**imu_overrides)
+    t_ns = sample_times_ns(seconds, c.rate_hz)
+    imu = simulate_imu(m, t_ns, np.random.default_rng(seed), **c.model_dump(exclude={"rate_hz"}))
+    return m, t_ns, imu.gyro_rad_s, imu.accel_m_s2
 
 
 def run_node(t_ns, g, f, q=None, controls=(), **params):
@@ -101,6 +114,33 @@ def test_standing_still_30_s_drifts_under_5_cm_with_zupt_and_more_without() -> N
     poses, _, _ = run_node(t_ns, g, f, zupt=False, rebias_while_still=False)
     _, err_free = drift(m, poses)
     assert err_free[-1] > 0.05  # the test could fail: plain integration does drift
+
+
+def test_simulator_standing_30_s_with_head_turns_drifts_under_5_cm() -> None:
+    # 'static' while walking: postural sway and a slow look-around (about 0.2 rad/s) after a 2 s start
+    m, t_ns, g, f = study_pattern("static", 32.0)
+    poses, _, counters = run_node(t_ns, g, f)
+    _, err = drift(m, poses)
+    assert err.max() <= 0.05
+    assert counters["zupt_samples"] > 0.9 * (len(t_ns) - 100)
+    _, err_free = drift(m, run_node(t_ns, g, f, zupt=False, rebias_while_still=False)[0])
+    assert err_free.max() > 1.0
+
+
+def test_simulator_rotating_in_place_drifts_less_than_the_study() -> None:
+    # the study: 0.6 m in 25 s rotating in place
+    finals = []
+    for seed in range(3):
+        m, t_ns, g, f = study_pattern("rotation", 27.0, seed=seed)
+        finals.append(drift(m, run_node(t_ns, g, f)[0])[1][-1])
+    assert np.mean(finals) < 0.6
+
+
+def test_simulator_head_turns_saturate_the_gyro_and_are_counted() -> None:
+    m, t_ns, g, f = study_pattern("head_turns", 12.0)  # peaks above 10 rad/s, the gyro clips at 8.5
+    assert np.abs(g).max() == pytest.approx(8.5)
+    _, _, counters = run_node(t_ns, g, f, gyro_range_rad_s=8.5)
+    assert counters["gyro_saturated"] > 0
 
 
 def test_walk_25_s_drifts_less_than_the_study() -> None:
