@@ -3,6 +3,8 @@
 Writes into the output directory, as the run goes:
 
 * ``trajectory.tum``: every pose of ``output.trajectory``, one flushed line each, as produced;
+* ``trajectory_cov.csv``: ``t_s`` and the 36 entries of each pose's 6x6 covariance (x, y, z, rx, ry,
+  rz; row-major), streamed beside the trajectory for the poses that carry one (NEES in ``eval``);
 * ``truth.tum``: the recording's ground truth, where it has one (never shown to estimators);
 * ``run.json``: inputs, message counts per stream, dropped frames, wall time, time per node;
   written atomically at the end (also when the run fails or is interrupted).
@@ -30,7 +32,7 @@ from fusionkit.core.scheduler import Scheduler
 from fusionkit.core.types import PoseEstimate, Record
 from fusionkit.errors import GraphError, InputError
 from fusionkit.io.atomic import atomic_write_text
-from fusionkit.io.trajectory import TumStreamWriter
+from fusionkit.io.trajectory import TumStreamWriter, t_ns_to_str
 from fusionkit.plugin import Registry, make_registry
 
 __all__ = ["RunResult", "open_reader", "run_pipeline"]
@@ -89,6 +91,31 @@ def _check_streams(graph: Graph, reader: RecordingReader, source: str) -> dict[s
                              f"input.streams.{sname}.allow_truth is true")
         mapping[sname] = src
     return mapping
+
+
+class _CovarianceWriter:
+    """Streams ``t_s`` + 36 covariance entries per pose, one flushed line each, opened at the first one."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._f: Any = None
+
+    def write(self, pose: PoseEstimate) -> None:
+        if pose.covariance is None:
+            return
+        C = np.asarray(pose.covariance, dtype=float)
+        if C.shape != (6, 6):
+            return
+        if self._f is None:
+            self._f = open(self.path, "w", encoding="utf-8")  # noqa: SIM115
+            self._f.write("# t_s, then the 6x6 covariance of (x, y, z, rx, ry, rz), row-major\n")
+        self._f.write(t_ns_to_str(pose.t_ns) + "," + ",".join(repr(float(v)) for v in C.ravel()) + "\n")
+        self._f.flush()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
 
 
 class _Progress:
@@ -170,6 +197,7 @@ def run_pipeline(
     }
     result = RunResult(summary, out)
     writer: TumStreamWriter | None = None
+    cov_writer: _CovarianceWriter | None = None
     pm = registry.plugin_manager
     prog: _Progress | None = None
     router: Router | None = None
@@ -191,6 +219,8 @@ def run_pipeline(
             if out is not None:
                 writer = TumStreamWriter(out / "trajectory.tum")
                 router.tap(cfg.output.trajectory, writer.write)  # type: ignore[arg-type]
+                cov_writer = _CovarianceWriter(out / "trajectory_cov.csv")
+                router.tap(cfg.output.trajectory, cov_writer.write)  # type: ignore[arg-type]
             if keep_poses:
                 router.tap(cfg.output.trajectory, result.poses.append)  # type: ignore[arg-type]
             if on_pose is not None:
@@ -229,6 +259,8 @@ def run_pipeline(
             prog.close()
         if writer is not None:
             writer.close()
+        if cov_writer is not None:
+            cov_writer.close()
         with contextlib.suppress(Exception):
             reader.close()
         summary.update(_summarize(router, sched, writer, t_perf0, result))

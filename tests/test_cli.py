@@ -90,6 +90,9 @@ def test_run_writes_trajectory_and_run_json(tmp_path: Path) -> None:
     assert summary["nodes"]["dr"]["time_s"] > 0
     assert (out / "truth.tum").exists()
     assert list(traj.t_ns) == sorted(traj.t_ns)
+    rows = [ln.split(",") for ln in (out / "trajectory_cov.csv").read_text().splitlines() if not ln.startswith("#")]
+    assert rows and all(len(r) == 37 for r in rows)
+    assert {r[0] for r in rows} <= {ln.split()[0] for ln in (out / "trajectory.tum").read_text().splitlines()[1:]}
 
 
 def test_killed_run_keeps_every_pose(tmp_path: Path) -> None:

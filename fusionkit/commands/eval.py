@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 from pathlib import Path
 from typing import Any
@@ -117,6 +118,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
                        offset_s=args.offset, deltas=deltas, pairs_from=args.pairs_from, all_pairs=args.all_pairs,
                        planar=args.planar, gap_s=args.gap)
     cov = load_covariance(args.cov, est) if args.cov else None
+    if cov is None and est_dir is not None and (est_dir / "trajectory_cov.csv").is_file():
+        # written by `fusionkit run` beside trajectory.tum, for the poses that carried a covariance
+        try:
+            cov = load_covariance(est_dir / "trajectory_cov.csv", est)
+        except InputError as exc:
+            logging.getLogger(__name__).warning("NEES skipped: %s", exc)
     res = evaluate(est, ref, opts, covariance=cov, names={"est": est_name, "ref": ref_name})
     out = Path(args.output) if args.output else est_dir
     if out is not None:
