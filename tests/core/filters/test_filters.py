@@ -59,7 +59,7 @@ class LinearMeasurementNoJacobian(LinearMeasurement):
         return None
 
 
-@pytest.mark.parametrize("kind", ["ekf", "ukf"])
+@pytest.mark.parametrize("kind", ["ekf", "iekf", "ukf"])
 def test_equals_kalman_filter_on_a_linear_model(kind: str) -> None:
     rng = np.random.default_rng(0)
     lay = StateLayout([Block("s", "vector", 4)])
@@ -67,9 +67,12 @@ def test_equals_kalman_filter_on_a_linear_model(kind: str) -> None:
     P0 = np.diag([1.0, 2.0, 0.5, 0.5])
     kf = KalmanFilter(dim_x=4, dim_z=2)
     kf.x, kf.P, kf.F, kf.Q, kf.H, kf.R = x0.copy(), P0.copy(), F_CV, Q_CV, H_CV, np.diag([0.3, 0.2])
-    flt = make_filter(kind, State(lay, {"s": x0}), P0)
+    flt = make_filter("ekf" if kind == "iekf" else kind, State(lay, {"s": x0}), P0)
+    if kind == "iekf":
+        assert isinstance(flt, ErrorStateEKF)
+        flt.iterations = 4  # iterating a linear model changes nothing
     model = LinearModel()
-    meas = LinearMeasurement() if kind == "ekf" else LinearMeasurementNoJacobian()
+    meas = LinearMeasurementNoJacobian() if kind == "ukf" else LinearMeasurement()
     for _ in range(30):
         z = rng.normal(size=2) * 3
         kf.predict()

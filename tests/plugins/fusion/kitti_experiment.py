@@ -1,0 +1,146 @@
+"""Real KITTI IMU + GPS (GTSAM's KITTI 00 files) through ``fusion_ekf``, against the KITTI 00 truth.
+
+The GPS file holds RTK-grade positions in a local level frame; the truth is KITTI_00_gt.txt (camera 0
+poses, 10 Hz, times in KITTI_00_gt_times.txt from 0).  ATE: SE(3) Umeyama alignment only (no scale),
+computed with evo.  Run from the repo root::
+
+    .venv/bin/python tests/plugins/fusion/kitti_experiment.py [seconds] [gps_noise_m] [outage_start_s]
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from evo.core import sync
+from evo.core.metrics import APE, PoseRelation, StatisticsType
+from evo.core.trajectory import PoseTrajectory3D
+
+from fusionkit.core.node import NodeContext
+from fusionkit.core.types import ImuSample, PoseEstimate, Record
+from fusionkit.plugins.fusion.config import FusionConfig
+from fusionkit.plugins.fusion.node import FusionEkf
+
+#: GPS time minus truth time after removing the first GPS time (fitted once, see `time_shift`).
+OUTAGE_S = 30.0
+ACC_N = 0.3  #: m/s^2/sqrt(Hz)
+GYR_N = 3e-3  #: rad/s/sqrt(Hz)
+
+
+@dataclass
+class KittiResult:
+    ate_fused_m: float
+    ate_gps_m: float
+    n_fused: int
+    n_gps: int
+    outage_max_err_m: float | None
+    time_shift_s: float
+    counters: dict[str, int]
+
+
+def _traj(t_s: np.ndarray, p: np.ndarray) -> PoseTrajectory3D:
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (len(t_s), 1))  # evo: quat_wxyz
+    return PoseTrajectory3D(positions_xyz=p, orientations_quat_wxyz=q, timestamps=t_s)
+
+
+def _ate(ref: PoseTrajectory3D, est: PoseTrajectory3D) -> tuple[float, int, PoseTrajectory3D, PoseTrajectory3D]:
+    r, e = sync.associate_trajectories(ref, est, max_diff=0.051)
+    e.align(r, correct_scale=False)
+    ape = APE(PoseRelation.translation_part)
+    ape.process_data((r, e))
+    return float(ape.get_statistic(StatisticsType.rmse)), r.num_poses, r, e
+
+
+def load(gtsam: Path, evo_data: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    imu = np.loadtxt(gtsam / "KittiEquivBiasedImu.txt", skiprows=1)
+    gps = np.loadtxt(gtsam / "KittiGps_converted.txt", delimiter=",", skiprows=1)
+    gt = np.loadtxt(evo_data / "KITTI_00_gt.txt").reshape(-1, 3, 4)
+    gt_t = np.loadtxt(evo_data / "KITTI_00_gt_times.txt")
+    return imu, gps, gt, gt_t
+
+
+def time_shift(gps: np.ndarray, gt: np.ndarray, gt_t: np.ndarray) -> float:
+    """The shift ``s`` (s) with GPS time - first GPS time + s = truth time that fits best (planar, no scale)."""
+    best = (np.inf, 0.0)
+    for s in np.arange(-2.0, 2.0001, 0.1):
+        ref = _traj(gt_t, gt[:, :, 3])
+        est = _traj(gps[:, 0] - gps[0, 0] + s, gps[:, 1:4])
+        try:
+            rmse = _ate(ref, est)[0]
+        except Exception:  # evo: no matches for this shift
+            continue
+        best = min(best, (rmse, float(s)))
+    return best[1]
+
+
+def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float = 0.0,
+        outage_start_s: float | None = None, seed: int = 0) -> KittiResult:
+    imu, gps, gt, gt_t = load(gtsam, evo_data)
+    shift = time_shift(gps, gt, gt_t)
+    t0 = gps[0, 0]
+    rng = np.random.default_rng(seed)
+    gps_noisy = gps.copy()
+    gps_noisy[:, 1:4] += rng.normal(scale=gps_noise_m, size=(len(gps), 3)) if gps_noise_m > 0 else 0.0
+    std = max(gps_noise_m, 0.3)
+    cfg = FusionConfig.model_validate({
+        # GTSAM's KittiEquivBiasedImu_metadata.txt sigmas, read as continuous densities
+        "accel_noise_density": ACC_N, "gyro_noise_density": GYR_N,
+        "accel_random_walk": 1.67e-4, "gyro_random_walk": 2.91e-6,
+        "max_visual_maps": 0, "zupt": {"enabled": False},
+        "init": {"mode": "gps_track", "gps_source": "pose_gps", "min_track_m": 5.0, "position_std_m": std,
+                 "velocity_std_m_s": 0.5, "tilt_std_rad": 0.02, "yaw_std_rad": 0.1,
+                 "accel_bias_std_m_s2": 0.2, "gyro_bias_std_rad_s": 0.01},
+        "sources": {"pose_gps": {"model": "position", "measures": ["x", "y", "z"], "position_std_m": std,
+                                 "timeout_s": 2.5, "max_consecutive_rejections": 3}},
+    })
+    out: list[tuple[str, Record]] = []
+    ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)))
+    node = FusionEkf("fusion", cfg, ctx)
+    ns = 1e9
+    kept = []
+    j = 0
+    for row in imu[2:]:  # the first two rows straddle a 1.9 s gap
+        t = row[0]
+        if t - t0 > seconds:
+            break
+        while j < len(gps) and gps[j, 0] <= t:
+            tg = gps[j, 0] - t0
+            if outage_start_s is None or not outage_start_s <= tg < outage_start_s + OUTAGE_S:
+                node.process("pose_gps", PoseEstimate(round((gps[j, 0] - t0) * ns), gps_noisy[j, 1:4].copy(),
+                                                      np.array([0, 0, 0, 1.0]), "enu", "gps"))
+                kept.append(j)
+            j += 1
+        node.process("imu", ImuSample(round((t - t0) * ns), row[5:8].copy(), row[2:5].copy()))
+    node.close()
+    fused = [(rec.t_ns / ns, rec.p_m) for port, rec in out if port == "map"]
+    tf = np.array([f[0] for f in fused]) + shift
+    pf = np.array([f[1] for f in fused])
+    ref = _traj(gt_t, gt[:, :, 3])
+    ate_f, n_f, r_al, e_al = _ate(ref, _traj(tf, pf))
+    g_idx = np.array([k for k in range(len(gps)) if gps[k, 0] - t0 <= seconds])
+    ate_g, n_g, *_ = _ate(ref, _traj(gps[g_idx, 0] - t0 + shift, gps_noisy[g_idx, 1:4]))
+    outage_err = None
+    if outage_start_s is not None:
+        err = np.linalg.norm(r_al.positions_xyz - e_al.positions_xyz, axis=1)
+        tt = r_al.timestamps - shift
+        m = (tt >= outage_start_s) & (tt < outage_start_s + OUTAGE_S)
+        outage_err = float(err[m].max()) if m.any() else None
+    return KittiResult(ate_f, ate_g, n_f, n_g, outage_err, shift, dict(ctx.counters))
+
+
+if __name__ == "__main__":
+    import sys
+    import time
+
+    secs = float(sys.argv[1]) if len(sys.argv) > 1 else 470.0
+    noise = float(sys.argv[2]) if len(sys.argv) > 2 else 0.0
+    outage = float(sys.argv[3]) if len(sys.argv) > 3 else None
+    w0 = time.perf_counter()
+    r = run(Path("../shared/data/kitti_imu_gps_gtsam"), Path("../shared/data/evo_test_data"), secs, noise, outage)
+    print(f"{secs:.0f} s, GPS noise {noise} m, outage {outage}: {time.perf_counter() - w0:.1f} s wall; "
+          f"time shift {r.time_shift_s:+.1f} s")
+    print(f"ATE fused {r.ate_fused_m:.3f} m ({r.n_fused} poses)  raw GPS {r.ate_gps_m:.3f} m ({r.n_gps} fixes)")
+    if r.outage_max_err_m is not None:
+        print(f"max error during the {OUTAGE_S:.0f} s outage: {r.outage_max_err_m:.2f} m")
+    print(r.counters)
