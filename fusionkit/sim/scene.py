@@ -108,8 +108,8 @@ class RoomScene:
         out[:, b] = uv_m[:, 1]
         return out
 
-    def intersect(self, origin: NDArray[np.float64], D: F32) -> Hit:
-        """First surface along unit rays ``D`` (N, 3) from ``origin`` (3,)."""
+    def intersect(self, origin: NDArray[np.float64], D: F32, max_range_m: float | None = None) -> Hit:
+        """First surface along unit rays ``D`` (N, 3) from ``origin`` (3,) (a closed room: always one)."""
         o = [np.float32(x) for x in origin]
         # (np.where is slow on random masks: selections below are min/max and mask arithmetic)
         tiny = np.float32(1e-12)
@@ -290,7 +290,9 @@ class TrailScene:
             gy += ky * c
         return h, gx, gy
 
-    def intersect(self, origin: NDArray[np.float64], D: F32) -> Hit:
+    def intersect(self, origin: NDArray[np.float64], D: F32, max_range_m: float | None = None) -> Hit:
+        """First surface along unit rays ``D`` from ``origin``; nothing (sky) beyond ``max_range_m``."""
+        reach = self.max_range_m if max_range_m is None else min(max_range_m, self.max_range_m)
         o = np.asarray(origin, np.float64)
         Dd = D.astype(np.float64)
         n = len(D)
@@ -309,21 +311,26 @@ class TrailScene:
                 f = o[2] + tg * d[:, 2] - h
                 df = d[:, 2] - gx * d[:, 0] - gy * d[:, 1]
                 tg = tg - f / np.minimum(df, -1e-3)
-            ok = (tg > 0) & (tg < self.max_range_m)
+            ok = (tg > 0) & (tg < reach)
             t[idx[ok]] = tg[ok]
             surface[idx[ok]] = 0
         # trunks: |o_xy + t d_xy - c|^2 = r^2
         dxy = Dd[:, :2]
         a = np.einsum("ij,ij->i", dxy, dxy)
-        # rays sorted by azimuth: the rays that can meet a trunk are one or two slices of this order
+        rel_all = o[:2] - self.tree_xy
+        dist_all = np.hypot(rel_all[:, 0], rel_all[:, 1])
+        near = np.flatnonzero((dist_all > self.tree_r) & (dist_all <= reach + self.tree_r))
+        if n * len(near) <= 2_000_000:  # few rays (a LIDAR scan): every ray against every trunk at once
+            self._trunks_dense(o, Dd, a, near, t, surface)
+            near = near[:0]
+        # many rays (an image): sorted by azimuth, the rays that can meet a trunk are one or two slices
         az = np.arctan2(dxy[:, 1], dxy[:, 0])
         order = np.argsort(az, kind="stable")
         az_sorted = az[order]
-        for i, (c, r) in enumerate(zip(self.tree_xy, self.tree_r, strict=True)):
+        for i in near:
+            c, r = self.tree_xy[i], float(self.tree_r[i])
             rel = o[:2] - c
-            dist = float(np.hypot(*rel))
-            if dist <= r or dist > self.max_range_m:
-                continue
+            dist = float(dist_all[i])
             half = np.arcsin(min(1.0, r / dist)) + 1e-3
             caz = float(np.arctan2(-rel[1], -rel[0]))
             parts = []
@@ -358,6 +365,26 @@ class TrailScene:
             cos[trunk] = np.abs(np.einsum("ij,ij->i", nrm, Dd[trunk, :2]))
         return Hit(t.astype(np.float32), surface, u.astype(np.float32), v.astype(np.float32),
                    cos.astype(np.float32))
+
+    def _trunks_dense(self, o: NDArray[np.float64], Dd: NDArray[np.float64], a: NDArray[np.float64],
+                      near: NDArray[np.intp], t: NDArray[np.float64], surface: NDArray[np.int32]) -> None:
+        """Nearest trunk hit of every ray against every trunk in ``near`` (updates ``t``, ``surface``)."""
+        if not len(near):
+            return
+        rel = o[:2] - self.tree_xy[near]                                  # (T, 2)
+        b = Dd[:, :2] @ rel.T                                             # (N, T)
+        cc = np.sum(rel * rel, axis=1) - self.tree_r[near] ** 2           # (T,)
+        disc = b * b - a[:, None] * cc[None, :]
+        ok = disc >= 0
+        tc = (-b - np.sqrt(np.where(ok, disc, 0.0))) / np.maximum(a, 1e-12)[:, None]
+        z = o[2] + tc * Dd[:, 2:3]
+        ok &= (tc > 0) & (z < self.trunk_height_m) & (z > -1.0)
+        tc = np.where(ok, tc, np.inf)
+        j = np.argmin(tc, axis=1)
+        best = tc[np.arange(len(tc)), j]
+        closer = best < t
+        t[closer] = best[closer]
+        surface[closer] = 1 + near[j[closer]]
 
     def shade(self, hit: Hit, footprint_m: F32) -> F32:
         s = hit.surface

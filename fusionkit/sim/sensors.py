@@ -179,7 +179,7 @@ def simulate_laser(motion: Motion, scene: SceneLike, t_ns: I64, rng: np.random.G
         R_wl = R_wb[k].as_matrix() @ T_body_laser[:3, :3]
         o = p_wb[k] + R_wb[k].apply(T_body_laser[:3, 3])
         D = (d_laser @ R_wl.T).astype(np.float32)
-        hit = scene.intersect(o, D)
+        hit = scene.intersect(o, D, max_range_m=range_max_m)
         r = np.asarray(hit.t_m, float) + rng.normal(0, range_noise_m, beams)
         r[~np.isfinite(hit.t_m) | (hit.t_m > range_max_m) | (hit.t_m < range_min_m)] = np.inf
         out[k] = r

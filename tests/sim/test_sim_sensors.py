@@ -155,3 +155,18 @@ def test_tilted_lidar_sees_the_floor_ahead() -> None:
     T_wl = rec.T_world_body(int(scan.t_ns[0])) @ rec.extrinsics["scan0"]
     ahead = scan.ranges_m[0][len(scan.ranges_m[0]) // 2]             # the beam straight ahead
     assert ahead == pytest.approx(T_wl[2, 3] / np.sin(np.radians(30.0)), abs=1e-4)
+
+
+def test_trunk_casting_paths_agree() -> None:
+    from fusionkit.sim.scene import trail_scene
+
+    scene = trail_scene(0)
+    rng = np.random.default_rng(1)
+    D = rng.normal(size=(3000, 3))
+    D /= np.linalg.norm(D, axis=1, keepdims=True)
+    o = np.array([10.0, 0.3, 1.8])
+    few = scene.intersect(o, D.astype(np.float32))                        # every ray against every trunk
+    many = scene.intersect(o, np.tile(D, (700, 1)).astype(np.float32))    # azimuth-sorted slices
+    assert (few.surface > 0).sum() > 100
+    assert np.array_equal(few.surface, many.surface[:3000])
+    assert np.allclose(np.nan_to_num(few.t_m, posinf=0), np.nan_to_num(many.t_m[:3000], posinf=0), atol=1e-5)
