@@ -3,8 +3,11 @@ depths, laid out once so that a HUD update only does vectorised culling.
 
 A coarser level ``d`` holds one voxel per depth-``d`` node that has an occupied leaf below it (as
 OctoMap's inner nodes take their children's maximum); a leaf already coarser than ``d`` (a pruned
-region) stays as it is.  Within each level the voxels are sorted into blocks of ``2**block_shift``
-voxels per side, each with a bounding sphere, so a pose culls whole blocks before single voxels.
+region) stays as it is.  Which level draws a region is decided as in a tree traversal that refines
+a node while it projects larger than a threshold: a voxel is drawn when its parent would be refined
+and it would not (or it is a leaf), so the drawn voxels never overlap.  Within each level the voxels
+are sorted into blocks of ``2**block_shift`` voxels per side (leaves and inner nodes apart), each
+with a bounding sphere, so a pose culls whole blocks before single voxels.
 
 A voxel's id packs its depth and its key at that depth, so it is the same from one update to the
 next and from one run to the next: ``id = depth << 48 | kx << 32 | ky << 16 | kz``.
@@ -27,17 +30,25 @@ F64 = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class VoxelLevel:
-    """The occupied voxels of one depth, block-sorted, with each block's bounding sphere."""
+    """The occupied nodes of the tree cut at one depth, block-sorted, with each block's bounding sphere.
+
+    ``ids >> 48`` is each voxel's own depth: ``depth`` itself, or less for a leaf already coarser than
+    the cut (a pruned region).  ``is_leaf`` marks voxels that are leaves of the tree (nothing finer
+    below them); ``parent_centers_m`` is the centre of each voxel's parent node.
+    """
 
     depth: int
     voxel_size_m: float
     centers_m: F64
     sizes_m: F64
     ids: I64
+    is_leaf: NDArray[np.bool_]
+    parent_centers_m: F64
     block_centers_m: F64
     block_radius_m: F64
     block_start: I64
     block_stop: I64
+    block_has_leaf: NDArray[np.bool_]
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])
@@ -73,24 +84,33 @@ def _node_centers(keys_d: I64, depth: I64 | int, res: float) -> F64:
     return (lo + (half[..., None] if shift.ndim else half)) * res
 
 
+def _unpack(packed: I64) -> I64:
+    return np.stack([(packed >> 32) & 0xFFFF, (packed >> 16) & 0xFFFF, packed & 0xFFFF], axis=1)
+
+
 def _level(depth: int, keys16: I64, leaf_depth: I64, res: float, block_shift: int) -> VoxelLevel:
     fine = leaf_depth >= depth
     # finer leaves merge into their depth-`depth` ancestor; coarser (pruned) leaves stay themselves
     packed = np.unique(_pack(0, keys16[fine] >> (TREE_DEPTH - depth)))  # 1-D unique: far faster than axis=0
-    k_fine = np.stack([(packed >> 32) & 0xFFFF, (packed >> 16) & 0xFFFF, packed & 0xFFFF], axis=1)
+    exact = np.unique(_pack(0, keys16[leaf_depth == depth] >> (TREE_DEPTH - depth)))
+    k_fine = _unpack(packed)
     coarse_d = leaf_depth[~fine]
     k_coarse = keys16[~fine] >> (TREE_DEPTH - coarse_d)[:, None]
     d_all = np.concatenate([np.full(len(k_fine), depth, dtype=np.int64), coarse_d])
     k_all = np.concatenate([k_fine, k_coarse]).astype(np.int64)
+    is_leaf = np.concatenate([np.isin(packed, exact, assume_unique=True), np.ones(len(coarse_d), dtype=bool)])
     ids = _pack(d_all, k_all)
     centers = _node_centers(k_all, d_all, res)
+    parents = _node_centers(k_all >> 1, np.maximum(d_all - 1, 0), res)
     sizes = res * np.exp2((TREE_DEPTH - d_all).astype(np.float64))
     # blocks: the depth-(depth - block_shift) ancestor of every voxel's centre
     bshift = TREE_DEPTH - max(depth - block_shift, 1)
     bkey = (np.floor(centers / res).astype(np.int64) + KEY_OFFSET) >> bshift
-    bid = _pack(0, bkey)
+    # leaves and inner nodes go to separate blocks: only leaves stay drawn however near the viewer is
+    bid = _pack(0, bkey) | (is_leaf.astype(np.int64) << 60)
     order = np.argsort(bid, kind="stable")
     ids, centers, sizes, bid = ids[order], centers[order], sizes[order], bid[order]
+    is_leaf, parents = is_leaf[order], parents[order]
     start = np.flatnonzero(np.r_[True, bid[1:] != bid[:-1]]) if len(bid) else np.zeros(0, dtype=np.int64)
     stop = np.r_[start[1:], len(bid)].astype(np.int64)
     counts = stop - start
@@ -98,11 +118,13 @@ def _level(depth: int, keys16: I64, leaf_depth: I64, res: float, block_shift: in
         bc = np.add.reduceat(centers, start, axis=0) / counts[:, None]
         reach = np.linalg.norm(centers - np.repeat(bc, counts, axis=0), axis=1) + sizes * (np.sqrt(3.0) / 2.0)
         br = np.maximum.reduceat(reach, start)
+        has_leaf = np.logical_or.reduceat(is_leaf, start)
     else:
         bc = np.zeros((0, 3))
         br = np.zeros(0)
-    return VoxelLevel(depth, res * 2.0 ** (TREE_DEPTH - depth), centers, sizes, ids, bc, br,
-                      start.astype(np.int64), stop)
+        has_leaf = np.zeros(0, dtype=bool)
+    return VoxelLevel(depth, res * 2.0 ** (TREE_DEPTH - depth), centers, sizes, ids, is_leaf, parents, bc, br,
+                      start.astype(np.int64), stop, has_leaf)
 
 
 def build_pyramid(leaves: LeafArrays, *, num_levels: int = 6, block_shift: int = 4) -> VoxelPyramid:

@@ -3,9 +3,10 @@
 Everything stays in the world frame and only the wearer's pose moves.  For each pose
 ``T_world_display`` (the display's optical frame in the world) one :meth:`HudModel.update`
 
-1. culls the map's voxel blocks, then voxels, against the view frustum and the map range, each
-   octree level only within its distance band (level of detail: the finest depth whose voxel still
-   projects to at least ``lod_pixels`` pixels);
+1. culls the map's voxel blocks, then voxels, against the view frustum and the map range, and picks
+   the level of detail by octree depth as a refining traversal would: a node is split while it
+   projects larger than ``lod_pixels``, so far regions are drawn with coarser voxels and the drawn
+   voxels never overlap;
 2. culls the markers (targets, paths, robots; in any frame of the transform tree) the same way,
    with their own, longer range, so far markers are never clipped with the map;
 3. fills the marker budget (2000 by default) by priority, then by distance;
@@ -143,22 +144,17 @@ class HudModel:
         self._prev = HudItems.empty()
         self._prev_sorted: I64 = np.zeros(0, np.int64)
         self._prev_order: NDArray[np.intp] = np.zeros(0, np.intp)
-        self._bands = self._lod_bands()
+        self._refine_m = self._refine_distances()
 
     # -- content ------------------------------------------------------------------------------
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
 
-    def _lod_bands(self) -> list[tuple[float, float]]:
-        """Distance band (lo, hi] of every pyramid level, metres: finest level nearest."""
-        if self.pyramid is None:
-            return []
-        f = self.display.focal_px
-        edges = [lv.voxel_size_m * f / self.settings.lod_pixels for lv in self.pyramid.levels]
-        edges[-1] = np.inf
-        lows = [0.0, *edges[:-1]]
-        rng = self.settings.map_range_m
-        return [(lo, min(hi, rng)) for lo, hi in zip(lows, edges, strict=True)]
+    def _refine_distances(self) -> F64:
+        """``E[d]``: a depth-``d`` node nearer than this projects larger than ``lod_pixels`` and is refined."""
+        res = self.pyramid.resolution_m if self.pyramid is not None else 1.0
+        sizes = res * np.exp2(16.0 - np.arange(17, dtype=np.float64))
+        return sizes * self.display.focal_px / self.settings.lod_pixels
 
     def set_markers(self, markers: Sequence[Marker]) -> None:
         """Replace the marker list.  Markers in a frame the tree does not know are skipped and counted."""
@@ -237,13 +233,20 @@ class HudModel:
         cnt_of: list[I64] = []
         n_blocks = 0
         if self.pyramid is not None and need > 0:
-            for li, (lv, (lo, hi)) in enumerate(zip(self.pyramid.levels, self._bands, strict=True)):
-                if hi <= lo or not len(lv):
+            E = self._refine_m
+            coarsest = len(self.pyramid.levels) - 1
+            rng = self.settings.map_range_m
+            for li, lv in enumerate(self.pyramid.levels):
+                if not len(lv):
                     continue
+                d = lv.depth
                 bc = lv.block_centers_m @ R.T + t
                 br = lv.block_radius_m
                 bd = np.sqrt(np.einsum("ij,ij->i", bc, bc))
-                ok = (bd - br <= hi) & (bd + br > lo)
+                ok = bd - br <= rng
+                if li != coarsest:  # some voxel's parent may be refined
+                    ok &= bd - br - 0.87 * lv.voxel_size_m * 2.0 < E[d - 1]
+                ok &= lv.block_has_leaf | (bd + br >= E[d])  # some voxel may stay unrefined
                 ok &= disp.spheres_in_frustum(bc, br)
                 n_blocks += len(br)
                 kept = np.flatnonzero(ok)
@@ -293,14 +296,24 @@ class HudModel:
         disp = self.display
         f = disp.focal_px
         out: list[tuple[Any, ...]] = []
+        E = self._refine_m
+        coarsest = len(self.pyramid.levels) - 1
         for li in np.unique(lvi).tolist():
             lv = self.pyramid.levels[li]
-            lo, hi = self._bands[li]
             b = blk[lvi == li]
             idx = _gather(lv.block_start[b], lv.block_stop[b])
+            dv = lv.ids[idx] >> 48
+            if li != coarsest:  # a leaf coarser than this cut is drawn at its own level
+                own = dv == lv.depth
+                idx, dv = idx[own], dv[own]
             pc = lv.centers_m[idx] @ R.T + t
             d = np.sqrt(np.einsum("ij,ij->i", pc, pc))
-            sel = (pc[:, 2] > disp.near_m) & (d > lo) & (d <= hi)
+            # drawn where a refining traversal stops: the parent is refined, the voxel is not (or is a leaf)
+            sel = (pc[:, 2] > disp.near_m) & (d <= self.settings.map_range_m)
+            sel &= lv.is_leaf[idx] | (d >= E[dv])
+            if li != coarsest:
+                pp = lv.parent_centers_m[idx] @ R.T + t
+                sel &= np.sqrt(np.einsum("ij,ij->i", pp, pp)) < E[np.maximum(dv - 1, 0)]
             idx, pc, d = idx[sel], pc[sel], d[sel]
             size_px = f * lv.sizes_m[idx] / pc[:, 2]
             uv = disp.project(pc)

@@ -178,20 +178,40 @@ def plane_map(res: float, x_max: float) -> object:
 
 
 def test_level_of_detail_coarsens_with_distance() -> None:
-    leaves = extract_leaves(plane_map(0.2, 200.0))
+    res, p_px = 0.2, 4.0
+    leaves = extract_leaves(plane_map(res, 420.0))
     pyr = build_pyramid(leaves, num_levels=5)
     display = DisplayModel.from_fov(1280, 720, 60.0)
-    hud = HudModel(display, HudSettings(budget=10**6, lod_pixels=4.0), pyramid=pyr)
+    f = display.focal_px
+    hud = HudModel(display, HudSettings(budget=10**6, lod_pixels=p_px, map_range_m=1000.0), pyramid=pyr)
     T = se3(R_BODY_OPTICAL @ Rotation.from_euler("x", -8, degrees=True).as_matrix(), [0.0, 0.0, 1.7])
     up = hud.update(T)
     vox = up.items.kind == KIND_VOXEL
-    depth, rng = up.items.depth[vox], up.items.range_m[vox]
+    ids, depth, rng = up.items.ids[vox], up.items.depth[vox].astype(int), up.items.range_m[vox]
     assert set(depth.tolist()) >= {16, 15, 14}
-    for d in (16, 15, 14):  # the finest depth stays nearest, each coarser one further away
-        assert rng[depth == d].max() <= rng[depth == d - 1].min() + 1e-9 if (depth == d - 1).any() else True
-    # every voxel is drawn at least lod_pixels wide, or it is at the coarsest level
-    coarsest = pyr.levels[-1].depth
-    assert np.all((up.items.size_px[vox] >= 4.0 * 0.5) | (depth == coarsest))
+    med = [np.median(rng[depth == d]) for d in (16, 15, 14)]
+    assert med[0] < med[1] < med[2]  # coarser depths further away
+    size = res * 2.0 ** (16 - depth)
+    coarse = depth < 16
+    assert np.all(f * size[coarse] / rng[coarse] <= p_px * 1.001)  # a drawn inner node would not be refined
+    # no overlap: no drawn voxel lies inside another drawn voxel
+    keys = np.stack([(ids >> 32) & 0xFFFF, (ids >> 16) & 0xFFFF, ids & 0xFFFF], axis=1)
+    drawn = {(int(d), *map(int, k)) for d, k in zip(depth, keys, strict=True)}
+    for d, k in zip(depth, keys, strict=True):
+        for up_d in range(int(d) - 1, 11, -1):
+            assert (up_d, *map(int, k >> (int(d) - up_d))) not in drawn
+    # and no hole: every finest voxel well inside the view has exactly one drawn voxel covering it
+    T_dw = inv_se3(T)
+    c = leaves.centers_m[leaves.occupied]
+    pc = c @ T_dw[:3, :3].T + T_dw[:3, 3]
+    front = pc[:, 2] > 1.0
+    uv = display.project(pc[front])
+    inside = (uv[:, 0] > 60) & (uv[:, 0] < 1220) & (uv[:, 1] > 60) & (uv[:, 1] < 660)
+    k16 = leaves.keys()[leaves.occupied][front][inside]
+    assert len(k16) > 1000
+    for k in k16[:: max(1, len(k16) // 2000)]:
+        covering = sum((d, *map(int, k >> (16 - d))) in drawn for d in range(16, 11, -1))
+        assert covering == 1
 
 
 def test_culling_and_pruning_agree_with_brute_force() -> None:

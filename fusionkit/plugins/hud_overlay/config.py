@@ -45,8 +45,9 @@ class HudOverlayConfig(StrictModel):
     budget: int = Field(2000, ge=1, description="Most items (voxels and markers) drawn per update")
     map_range_m: float = Field(200.0, gt=0, description="Map voxels beyond this distance are not drawn, metres")
     marker_range_m: float = Field(1.0e5, gt=0, description="Markers beyond this distance are not drawn, metres")
-    lod_pixels: float = Field(2.0, gt=0, description="Far regions use the finest octree depth whose voxel still "
-                                                     "projects to at least this size, pixels")
+    lod_pixels: float = Field(2.0, gt=0, description="Level of detail: an octree node is refined into its "
+                                                     "children while it projects larger than this, pixels, so "
+                                                     "far regions are drawn with coarser voxels")
     lod_levels: int = Field(6, ge=1, le=16, description="Octree depths used for level of detail (finest first)")
     voxel_priority: int = Field(0, description="Budget priority of map voxels (markers carry their own)")
     modify_tolerance_px: float = Field(0.5, ge=0, description="An item is 'modified' when it moves or grows by "
