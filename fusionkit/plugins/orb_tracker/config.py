@@ -1,0 +1,89 @@
+"""Schema of ``orb_tracker``: camera calibration apart from the estimator's settings."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from fusionkit.core.config import FrameId, StrictModel
+
+
+class CameraConfig(StrictModel):
+    """Intrinsics of the tracked camera (as a Kalibr / EuRoC calibration states them)."""
+
+    model: Literal["pinhole", "fisheye"] = Field(
+        "pinhole", description="Projection model: 'pinhole' with radial-tangential distortion (k1 k2 p1 p2 [k3]), "
+                               "or 'fisheye' = Kannala-Brandt equidistant (k1 k2 k3 k4)")
+    intrinsics: list[float] | None = Field(
+        None, min_length=4, max_length=4,
+        description="fx, fy, cx, cy in pixels; None = not calibrated (the tracker warns and reports 'lost')")
+    distortion: list[float] = Field(
+        default_factory=list, max_length=5,
+        description="Distortion coefficients, dimensionless: radtan k1 k2 p1 p2 [k3], fisheye k1 k2 k3 k4; "
+                    "empty = none (rectified images)")
+
+    @model_validator(mode="after")
+    def _check(self) -> CameraConfig:
+        if self.model == "fisheye" and len(self.distortion) not in (0, 4):
+            raise ValueError(f"fisheye distortion needs 4 coefficients (k1 k2 k3 k4), got {len(self.distortion)}")
+        if self.model == "pinhole" and len(self.distortion) not in (0, 4, 5):
+            raise ValueError(f"radtan distortion needs 4 or 5 coefficients (k1 k2 p1 p2 [k3]), "
+                             f"got {len(self.distortion)}")
+        if self.intrinsics is not None and (self.intrinsics[0] <= 0 or self.intrinsics[1] <= 0):
+            raise ValueError(f"focal lengths must be positive, got fx={self.intrinsics[0]}, fy={self.intrinsics[1]}")
+        return self
+
+
+class OrbTrackerConfig(StrictModel):
+    camera: CameraConfig = Field(default_factory=CameraConfig, description="Camera calibration (pixels)")
+    # --- features
+    n_features: int = Field(1000, ge=50, le=20000, description="ORB keypoints kept per frame (count)")
+    scale_factor: float = Field(1.2, gt=1.0, le=2.0, description="Pyramid scale ratio between levels (>1)")
+    n_levels: int = Field(8, ge=1, le=16, description="Pyramid levels (count)")
+    fast_threshold: int = Field(12, ge=1, le=100, description="FAST corner threshold, grey levels (0-255)")
+    grid_cols: int = Field(16, ge=1, le=100, description="Bucketing grid columns: features spread over the image")
+    grid_rows: int = Field(8, ge=1, le=100, description="Bucketing grid rows")
+    # --- initialization
+    init_min_matches: int = Field(100, ge=8, description="Matches to the reference frame needed to try "
+                                                         "initializing; fewer replaces the reference (count)")
+    init_min_points: int = Field(80, ge=8, description="Triangulated points needed to accept an initialization")
+    init_min_parallax_deg: float = Field(1.0, gt=0, description="Median parallax needed to accept, degrees")
+    init_max_frames: int = Field(30, ge=2, description="Frames one reference is kept before it is replaced")
+    # --- tracking
+    min_tracked: int = Field(30, ge=6, description="Inlier map-point matches below which tracking is lost")
+    search_radius_px: float = Field(15.0, gt=0, description="Search window around the motion-model "
+                                                            "projection at octave 0, pixels")
+    local_radius_px: float = Field(4.0, gt=0, description="Search window when tracking the local map, pixels "
+                                                          "at octave 0 (grows with the octave)")
+    local_keyframes: int = Field(10, ge=1, description="Covisible keyframes whose points form the local map")
+    # --- keyframes
+    keyframe_ratio: float = Field(0.9, gt=0, le=1, description="New keyframe when tracked points fall below this "
+                                                               "fraction of the reference keyframe's")
+    keyframe_max_frames: int = Field(10, ge=1, description="New keyframe at the latest after this many frames")
+    keyframe_min_frames: int = Field(0, ge=0, description="No new keyframe before this many frames")
+    # --- back end
+    mapping: Literal["thread", "inline"] = Field(
+        "thread", description="'thread': local mapping and bundle adjustment in a background thread (never "
+                              "blocks tracking); 'inline': run it right after each keyframe (deterministic)")
+    ba_window: int = Field(8, ge=2, description="Keyframes optimized by local bundle adjustment")
+    ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
+    triangulation_neighbours: int = Field(6, ge=1, description="Covisible keyframes searched for new map points")
+    # --- recovery
+    relocalize: bool = Field(True, description="Relocalize against the map (PnP RANSAC) after a tracking loss")
+    reset_after_lost_frames: int = Field(30, ge=1, description="Lost frames after which, with a map of at most "
+                                                               "`reset_max_keyframes`, the map is dropped and "
+                                                               "initialization starts again")
+    reset_max_keyframes: int = Field(5, ge=2, description="Maps up to this many keyframes are reset when lost")
+    # --- priors
+    prior_weight: Literal["rotation", "full", "ignore"] = Field(
+        "full", description="How an external prior (pose or twist input) shapes the motion model: 'full' "
+                            "uses its rotation and its translation scaled into map units, 'rotation' only "
+                            "its rotation, 'ignore' disables it")
+    T_body_cam: list[list[float]] | None = Field(
+        None, description="4x4 extrinsic: camera optical frame in the prior's body frame (metres); "
+                          "None = the prior is given in the camera frame itself")
+    # --- output
+    world_frame: FrameId = Field("map", description="Frame the poses are expressed in (the first keyframe's "
+                                                    "camera, in the map's arbitrary scale)")
+    camera_frame: FrameId = Field("cam0_optical", description="Frame whose pose is reported")

@@ -1,0 +1,115 @@
+"""ORB extraction over a scale pyramid, bucketed on a grid so features spread over the whole image."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from fusionkit.plugins.orb_tracker.camera import CameraModel
+
+__all__ = ["Features", "OrbExtractor", "bucket_keypoints", "hamming", "to_grey"]
+
+
+@dataclass
+class Features:
+    """The keypoints of one image: raw and undistorted pixels, pyramid octave, ORB descriptors."""
+
+    px: NDArray[np.float64]  # (N, 2) raw image pixels
+    un: NDArray[np.float64]  # (N, 2) ideal pinhole pixels (see camera.py)
+    octave: NDArray[np.int32]  # (N,)
+    response: NDArray[np.float32]  # (N,)
+    desc: NDArray[np.uint8]  # (N, 32)
+    angle: NDArray[np.float32] | None = None  # (N,) keypoint orientation, degrees
+
+    def __len__(self) -> int:
+        return len(self.px)
+
+    @classmethod
+    def empty(cls) -> Features:
+        return cls(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int32), np.zeros(0, np.float32),
+                   np.zeros((0, 32), np.uint8))
+
+
+def to_grey(image: NDArray[np.generic]) -> NDArray[np.uint8]:
+    """An 8-bit single-channel view of a decoded image (grey, BGR or BGRA; 16-bit scaled down)."""
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    if img.dtype != np.uint8:
+        img = cv2.convertScaleAbs(img, alpha=255.0 / max(float(img.max()), 1.0))
+    return np.ascontiguousarray(img)
+
+
+def hamming(a: NDArray[np.uint8], b: NDArray[np.uint8]) -> NDArray[np.int64]:
+    """Hamming distances between ORB descriptors of broadcastable shapes (..., 32) -> (...)."""
+    x = np.bitwise_xor(np.ascontiguousarray(a).view(np.uint64), np.ascontiguousarray(b).view(np.uint64))
+    c = np.bitwise_count(x)
+    return c[..., 0].astype(np.int64) + c[..., 1] + c[..., 2] + c[..., 3]
+
+
+def bucket_keypoints(xy: NDArray[np.float64], response: NDArray[np.float32], n_keep: int, width: int,
+                     height: int, cols: int, rows: int) -> NDArray[np.intp]:
+    """Indices of at most ``n_keep`` keypoints: the strongest of each grid cell first, then the rest.
+
+    Each of the ``cols x rows`` cells keeps up to ``ceil(n_keep / cells)`` of its strongest corners;
+    what is left of the budget goes to the strongest remaining corners anywhere.
+    """
+    n = len(xy)
+    if n <= n_keep:
+        return np.arange(n)
+    cx = np.clip((xy[:, 0] * cols / max(width, 1)).astype(np.int64), 0, cols - 1)
+    cy = np.clip((xy[:, 1] * rows / max(height, 1)).astype(np.int64), 0, rows - 1)
+    cell = cy * cols + cx
+    order = np.lexsort((-response, cell))  # by cell, strongest first
+    sorted_cell = cell[order]
+    first = np.searchsorted(sorted_cell, sorted_cell, side="left")
+    rank = np.arange(n) - first
+    quota = -(-n_keep // (cols * rows))
+    take = order[rank < quota]
+    if len(take) > n_keep:
+        take = take[np.argsort(-response[take], kind="stable")[:n_keep]]
+    elif len(take) < n_keep:
+        rest = np.setdiff1d(np.arange(n), take, assume_unique=True)
+        rest = rest[np.argsort(-response[rest], kind="stable")[: n_keep - len(take)]]
+        take = np.concatenate([take, rest])
+    return np.sort(take)
+
+
+class OrbExtractor:
+    """ORB corners over an image pyramid (cv2), spread by grid bucketing, with descriptors."""
+
+    def __init__(self, n_features: int = 1000, scale_factor: float = 1.2, n_levels: int = 8,
+                 fast_threshold: int = 12, grid_cols: int = 16, grid_rows: int = 8,
+                 oversample: float = 2.0) -> None:
+        self.n_features = n_features
+        self.scale_factor = scale_factor
+        self.n_levels = n_levels
+        self.grid = (grid_cols, grid_rows)
+        self.orb = cv2.ORB_create(nfeatures=int(n_features * oversample), scaleFactor=scale_factor,
+                                  nlevels=n_levels, fastThreshold=fast_threshold, edgeThreshold=19,
+                                  patchSize=31)
+        #: sigma^2 of a keypoint's position at each octave (pixels^2): scale^(2 * octave)
+        self.level_sigma2 = scale_factor ** (2.0 * np.arange(n_levels))
+
+    def extract(self, grey: NDArray[np.uint8], camera: CameraModel | None = None) -> Features:
+        """Detect, bucket, describe and undistort the keypoints of a grey image."""
+        kps = self.orb.detect(grey, None)
+        if not kps:
+            return Features.empty()
+        xy = np.array([k.pt for k in kps], dtype=np.float64)
+        resp = np.array([k.response for k in kps], dtype=np.float32)
+        h, w = grey.shape[:2]
+        keep = bucket_keypoints(xy, resp, self.n_features, w, h, *self.grid)
+        kept = [kps[i] for i in keep]
+        kept, desc = self.orb.compute(grey, kept)
+        if desc is None or not kept:
+            return Features.empty()
+        px = np.array([k.pt for k in kept], dtype=np.float64)
+        octave = np.array([k.octave for k in kept], dtype=np.int32) & 0xFF
+        resp = np.array([k.response for k in kept], dtype=np.float32)
+        angle = np.array([k.angle for k in kept], dtype=np.float32)
+        un = camera.undistort_px(px) if camera is not None else px.copy()
+        return Features(px, un, octave, resp, np.ascontiguousarray(desc, dtype=np.uint8), angle)

@@ -1,0 +1,157 @@
+"""Monocular initialization: homography and essential-matrix hypotheses scored, the better one kept.
+
+Following ORB-SLAM's recipe: both models are fitted by RANSAC (cv2) on the matches between a reference
+frame and the current one and scored by symmetric transfer errors under chi-square gates (homography
+5.991, epipolar 3.841 px^2).  ``R_H = S_H / (S_H + S_F)`` above 0.45 selects the homography (planar or
+low-parallax scenes).  The chosen motion triangulates the matches; a point is kept only when it lies in
+front of both cameras, reprojects within the gate and sees enough parallax.  Too few points or too
+little parallax is reported as a reason and the caller tries again on the next frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from fusionkit.plugins.orb_tracker.camera import CameraModel
+from fusionkit.plugins.orb_tracker.features import Features
+from fusionkit.plugins.orb_tracker.matching import match_brute_force
+from fusionkit.plugins.orb_tracker.optimize import triangulate
+
+__all__ = ["InitResult", "match_for_init", "reconstruct", "score_models"]
+
+Arr = NDArray[np.float64]
+CHI2_1DOF = 3.841
+CHI2_2DOF = 5.991
+
+
+@dataclass
+class InitResult:
+    """A successful two-view reconstruction: ``T_cur_ref`` and points (reference camera frame)."""
+
+    T_cur_ref: Arr
+    idx_ref: NDArray[np.intp]
+    idx_cur: NDArray[np.intp]
+    points_ref: Arr
+    model: str
+    parallax_deg: float
+
+
+def match_for_init(ref: Features, cur: Features, window_px: float = 100.0) -> tuple[NDArray[np.intp],
+                                                                                     NDArray[np.intp]]:
+    """Matches between two frames: same octave +-1, within ``window_px`` of the same place, ratio 0.9."""
+    if len(ref) < 8 or len(cur) < 8:
+        z = np.zeros(0, dtype=np.intp)
+        return z, z
+    d2 = ((ref.un[:, None, :] - cur.un[None, :, :]) ** 2).sum(-1)
+    mask = (d2 < window_px**2) & (np.abs(ref.octave[:, None] - cur.octave[None, :]) <= 1)
+    return match_brute_force(ref.desc, cur.desc, ratio=0.9, max_dist=50, mask=mask)
+
+
+def _homography_errors(H: Arr, x1: Arr, x2: Arr) -> tuple[Arr, Arr]:
+    """Squared transfer errors x1 -> x2 and x2 -> x1 (pixels^2)."""
+    def transfer(M: Arr, a: Arr) -> Arr:
+        ah = np.hstack([a, np.ones((len(a), 1))]) @ M.T
+        return ah[:, :2] / np.where(np.abs(ah[:, 2:]) > 1e-12, ah[:, 2:], 1e-12)
+
+    Hinv = np.linalg.inv(H)
+    return ((transfer(H, x1) - x2) ** 2).sum(1), ((transfer(Hinv, x2) - x1) ** 2).sum(1)
+
+
+def _epipolar_errors(F: Arr, x1: Arr, x2: Arr) -> tuple[Arr, Arr]:
+    """Squared distances of x2 to the epipolar line F x1, and of x1 to F^T x2 (pixels^2)."""
+    h1 = np.hstack([x1, np.ones((len(x1), 1))])
+    h2 = np.hstack([x2, np.ones((len(x2), 1))])
+    l2 = h1 @ F.T
+    l1 = h2 @ F
+    num = (h2 * l2).sum(1) ** 2
+    return num / np.maximum((l2[:, :2] ** 2).sum(1), 1e-12), num / np.maximum((l1[:, :2] ** 2).sum(1), 1e-12)
+
+
+def score_models(H: Arr, F: Arr, x1: Arr, x2: Arr, sigma2: Arr) -> tuple[float, float]:
+    """ORB-SLAM's scores: sum over gated correspondences of (gate - error / sigma^2), both directions."""
+    e12, e21 = _homography_errors(H, x1, x2)
+    sh = (np.where(e12 / sigma2 < CHI2_2DOF, CHI2_2DOF - e12 / sigma2, 0.0)
+          + np.where(e21 / sigma2 < CHI2_2DOF, CHI2_2DOF - e21 / sigma2, 0.0)).sum()
+    f12, f21 = _epipolar_errors(F, x1, x2)
+    # epipolar gate is 1-dof but scored against the 2-dof threshold so both scores compare
+    sf = (np.where(f12 / sigma2 < CHI2_1DOF, CHI2_2DOF - f12 / sigma2, 0.0)
+          + np.where(f21 / sigma2 < CHI2_1DOF, CHI2_2DOF - f21 / sigma2, 0.0)).sum()
+    return float(sh), float(sf)
+
+
+def _check_motion(R: Arr, t: Arr, xn1: Arr, xn2: Arr, K: Arr, sigma2: Arr,
+                  min_parallax_cos: float) -> tuple[NDArray[np.bool_], Arr, float]:
+    """Triangulate under ``T_2_1 = [R | t]``; keep points in front, within the gate, with parallax."""
+    T1 = np.eye(4)
+    T2 = np.eye(4)
+    T2[:3, :3], T2[:3, 3] = R, t.ravel()
+    X = triangulate(T1, T2, xn1, xn2)
+    X2 = X @ R.T + t.ravel()
+    finite = np.all(np.isfinite(X), axis=1)
+    c2 = -R.T @ t.ravel()  # second camera centre in frame 1
+    n1 = X / np.maximum(np.linalg.norm(X, axis=1, keepdims=True), 1e-12)
+    v2 = X - c2
+    n2 = v2 / np.maximum(np.linalg.norm(v2, axis=1, keepdims=True), 1e-12)
+    cos_par = (n1 * n2).sum(1)
+    f = np.array([K[0, 0], K[1, 1]])
+    z1 = np.where(np.abs(X[:, 2]) > 1e-9, X[:, 2], 1e-9)
+    z2 = np.where(np.abs(X2[:, 2]) > 1e-9, X2[:, 2], 1e-9)
+    e1 = (((X[:, :2] / z1[:, None] - xn1) * f) ** 2).sum(1)
+    e2 = (((X2[:, :2] / z2[:, None] - xn2) * f) ** 2).sum(1)
+    good = finite & (X[:, 2] > 0) & (X2[:, 2] > 0) & (e1 < 4 * sigma2) & (e2 < 4 * sigma2)
+    good &= cos_par < min_parallax_cos
+    par = np.degrees(np.arccos(np.clip(np.median(cos_par[good]), -1, 1))) if good.any() else 0.0
+    return good, X, float(par)
+
+
+def reconstruct(ref: Features, cur: Features, camera: CameraModel, level_sigma2: Arr, *,
+                min_points: int = 80, min_parallax_deg: float = 1.0) -> tuple[InitResult | None, str, int]:
+    """Try to initialize from two frames; returns (result or None, reason, number of matches)."""
+    i1, i2 = match_for_init(ref, cur)
+    n = len(i1)
+    if n < max(min_points, 8):
+        return None, f"only {n} matches to the reference frame", n
+    p1, p2 = ref.un[i1], cur.un[i2]
+    K = camera.K
+    sigma2 = level_sigma2[np.minimum(ref.octave[i1], len(level_sigma2) - 1)]
+    H, _ = cv2.findHomography(p1, p2, cv2.RANSAC, 2.0 * np.sqrt(CHI2_2DOF), maxIters=400)
+    E, _ = cv2.findEssentialMat(p1, p2, K, cv2.RANSAC, 0.999, np.sqrt(CHI2_1DOF))
+    if E is None or H is None:
+        return None, "no model fits the matches", n
+    E = E[:3]
+    Kinv = np.linalg.inv(K)
+    F = Kinv.T @ E @ Kinv
+    sh, sf = score_models(H, F, p1, p2, sigma2)
+    rh = sh / max(sh + sf, 1e-9)
+    xn1, xn2 = camera.normalized(p1), camera.normalized(p2)
+    min_cos = float(np.cos(np.radians(min_parallax_deg * 0.1)))  # per-point gate; the median is checked below
+    candidates: list[tuple[Arr, Arr]] = []
+    model = "homography" if rh > 0.45 else "essential"
+    if model == "homography":
+        _, Rs, ts, _ = cv2.decomposeHomographyMat(H, K)
+        candidates = [(np.asarray(R), np.asarray(t).ravel()) for R, t in zip(Rs, ts, strict=True)]
+    else:
+        R1, R2, t = cv2.decomposeEssentialMat(E)
+        t = t.ravel()
+        candidates = [(R1, t), (R1, -t), (R2, t), (R2, -t)]
+    results = []
+    for R, t in candidates:
+        tn = t / max(np.linalg.norm(t), 1e-12)
+        good, X, par = _check_motion(R, tn, xn1, xn2, K, sigma2, min_cos)
+        results.append((int(good.sum()), par, R, tn, good, X))
+    results.sort(key=lambda r: -r[0])
+    best = results[0]
+    if best[0] < min_points:
+        return None, f"{model}: only {best[0]} of {n} matches triangulate", n
+    if len(results) > 1 and results[1][0] > 0.7 * best[0]:
+        return None, f"{model}: ambiguous motion ({best[0]} vs {results[1][0]} points)", n
+    if best[1] < min_parallax_deg:
+        return None, f"not enough parallax ({best[1]:.2f} deg < {min_parallax_deg} deg)", n
+    _, par, R, tn, good, X = best
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, tn
+    return InitResult(T, i1[good], i2[good], X[good], model, par), "ok", n

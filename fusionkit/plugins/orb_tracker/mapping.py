@@ -1,0 +1,329 @@
+"""Local mapping: keyframe insertion, new map points by triangulation, point culling, local BA.
+
+Runs either in a background thread (``LocalMapper.start``), so tracking never waits for it, or inline
+(``process_pending``) for deterministic runs.  Timings are recorded as profiler tasks of the node.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fusionkit.core.frames import inv_se3
+from fusionkit.plugins.orb_tracker.camera import CameraModel
+from fusionkit.plugins.orb_tracker.matching import TH_LOW, match_brute_force, match_windowed
+from fusionkit.plugins.orb_tracker.optimize import CHI2_2DOF, BAProblem, project_points, solve_local_ba, triangulate
+from fusionkit.plugins.orb_tracker.slam_map import Keyframe, SlamMap
+
+__all__ = ["LocalMapper", "bundle_adjust"]
+
+log = logging.getLogger(__name__)
+Arr = NDArray[np.float64]
+
+
+def bundle_adjust(smap: SlamMap, camera: CameraModel, level_sigma2: Arr, opt: list[Keyframe],
+                  *, fix_first: bool = False, max_nfev: int = 15,
+                  should_stop: Callable[[], bool] | None = None) -> int:
+    """Local BA over the keyframes ``opt`` and all their points; keyframes that only see those
+    points are held fixed.  Bad observations (chi2 > 5.991) are removed afterwards.
+    Returns the number of observations removed.
+    """
+    with smap.lock:
+        opt = [kf for kf in opt if not kf.bad]
+        if not opt:
+            return 0
+        pids_all = np.unique(np.concatenate([kf.point_ids[kf.point_ids >= 0] for kf in opt]))
+        pids_all = pids_all[smap.valid[pids_all]]
+        if len(pids_all) == 0:
+            return 0
+        opt_ids = {kf.id for kf in opt}
+        kf_list = list(opt)
+        fixed_ids: list[int] = []
+        obs_kf: list[int] = []
+        obs_pt: list[int] = []
+        obs_i: list[int] = []
+        slot_of = {kf.id: s for s, kf in enumerate(kf_list)}
+        for j, pid in enumerate(pids_all.tolist()):
+            for kid, i in smap.obs[pid].items():
+                if kid not in slot_of:
+                    kf = smap.keyframes.get(kid)
+                    if kf is None or kf.bad:
+                        continue
+                    slot_of[kid] = len(kf_list)
+                    kf_list.append(kf)
+                    fixed_ids.append(kid)
+                obs_kf.append(slot_of[kid])
+                obs_pt.append(j)
+                obs_i.append(i)
+        poses = np.stack([kf.T_c_w for kf in kf_list])
+        fixed = np.array([kf.id not in opt_ids for kf in kf_list])
+        if fix_first or not fixed.any():
+            first = int(np.argmin([kf.id for kf in kf_list]))
+            fixed[first] = True
+        okf = np.asarray(obs_kf, dtype=np.intp)
+        opt_pt = np.asarray(obs_pt, dtype=np.intp)
+        oi = np.asarray(obs_i, dtype=np.intp)
+        uv = np.empty((len(okf), 2))
+        octv = np.empty(len(okf), dtype=np.int64)
+        for s, kf in enumerate(kf_list):
+            sel = okf == s
+            uv[sel] = kf.feats.un[oi[sel]]
+            octv[sel] = kf.feats.octave[oi[sel]]
+        prob = BAProblem(poses, fixed, smap.pos[pids_all].copy(), okf, opt_pt, uv,
+                         1.0 / np.sqrt(level_sigma2[np.minimum(octv, len(level_sigma2) - 1)]))
+    log.debug("BA: %d kfs (%d fixed), %d points, %d obs", len(kf_list), int(fixed.sum()), len(pids_all), len(okf))
+    new_poses, new_pts, ok = solve_local_ba(prob, camera.K, max_iterations=max_nfev, should_stop=should_stop)
+    # depth check on the result
+    with smap.lock:
+        for s, kf in enumerate(kf_list):
+            if not fixed[s]:
+                kf.T_c_w = new_poses[s]
+        alive = smap.valid[pids_all]
+        smap.pos[pids_all[alive]] = new_pts[alive]
+        removed = 0
+        for k in np.flatnonzero(~ok).tolist():
+            pid = int(pids_all[opt_pt[k]])
+            if smap.valid[pid]:
+                smap.erase_observation(pid, kf_list[okf[k]].id)
+                removed += 1
+        return removed
+
+
+class LocalMapper:
+    """The back end: takes keyframes from tracking and grows and refines the map around them."""
+
+    def __init__(self, smap: SlamMap, camera: CameraModel, level_sigma2: Arr, *, ba_window: int = 8,
+                 neighbours: int = 6, ba_nfev: int = 15,
+                 record: Callable[[str, float, float], None] | None = None) -> None:
+        self.map = smap
+        self.camera = camera
+        self.level_sigma2 = level_sigma2
+        self.ba_window = ba_window
+        self.neighbours = neighbours
+        self.ba_nfev = ba_nfev
+        self._record = record
+        self._queue: queue.Queue[Keyframe | None] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._busy = threading.Event()
+        self._abort = threading.Event()
+        self.recent_points: list[int] = []
+        self.error: BaseException | None = None
+        self.stats: dict[str, int] = {}
+
+    # ---- threading
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._run, name="orb_local_mapping", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+
+    @property
+    def threaded(self) -> bool:
+        return self._thread is not None
+
+    def idle(self) -> bool:
+        return not self._busy.is_set() and self._queue.empty()
+
+    def pending(self) -> int:
+        return self._queue.qsize()
+
+    def insert(self, kf: Keyframe) -> None:
+        """Queue a keyframe (tracking calls this; never blocks)."""
+        self._busy.set()
+        self._abort.set()  # a running BA stops early: the new keyframe matters more
+        self._queue.put(kf)
+
+    def process_pending(self) -> None:
+        """Inline mode: handle every queued keyframe now."""
+        while not self._queue.empty():
+            kf = self._queue.get()
+            if kf is not None:
+                self._abort.clear()
+                self._process(kf)
+        self._busy.clear()
+
+    def _run(self) -> None:
+        while True:
+            kf = self._queue.get()
+            if kf is None:
+                break
+            self._busy.set()
+            self._abort.clear()
+            try:
+                self._process(kf)
+            except Exception as exc:  # keep the thread alive; tracking reads the error
+                log.exception("local mapping failed on keyframe %d", kf.id)
+                self.error = exc
+            if self._queue.empty():
+                self._busy.clear()
+
+    def _timed(self, name: str, fn: Callable[[], object]) -> object:
+        t0 = time.perf_counter()
+        out = fn()
+        if self._record is not None:
+            self._record(name, t0, time.perf_counter() - t0)
+        return out
+
+    # ---- the work
+    def _process(self, kf: Keyframe) -> None:
+        self._timed("keyframe_insertion", lambda: self._insert(kf))
+        self._timed("map_point_culling", lambda: self._cull_points(kf))
+        self._timed("create_new_map_points", lambda: self._triangulate(kf))
+        self._timed("fuse_neighbours", lambda: self._fuse(kf))
+        if self._queue.empty():
+            self._timed("local_ba", lambda: self._local_ba(kf))
+
+    def _insert(self, kf: Keyframe) -> None:
+        self.map.add_keyframe(kf)
+        self.map.add_observations(kf)
+        self.map.covisible(kf, 1)
+
+    def _cull_points(self, kf: Keyframe) -> None:
+        smap = self.map
+        keep = []
+        with smap.lock:
+            for pid in self.recent_points:
+                if not smap.valid[pid]:
+                    continue
+                ratio = smap.found[pid] / max(smap.visible[pid], 1)
+                age = kf.id - smap.first_kf[pid]
+                nobs = len(smap.obs[pid])
+                if ratio < 0.25 or (age >= 2 and nobs <= 2):
+                    self.stats["culled_ratio" if ratio < 0.25 else "culled_obs"] = self.stats.get(
+                        "culled_ratio" if ratio < 0.25 else "culled_obs", 0) + 1
+                    smap.erase_point(pid)
+                elif age < 3:
+                    keep.append(pid)
+        self.recent_points = keep
+
+    def _triangulate(self, kf: Keyframe) -> None:
+        smap = self.map
+        K = self.camera.K
+        with smap.lock:
+            neigh = smap.covisible(kf, self.neighbours)
+            depth = smap.median_depth(kf)
+        Rwc1 = kf.T_c_w[:3, :3].T
+        c1 = kf.centre_w
+        created = 0
+        for other in neigh:
+            c2 = other.centre_w
+            if np.linalg.norm(c2 - c1) / max(depth, 1e-9) < 0.01:
+                continue
+            free1 = np.flatnonzero(kf.point_ids < 0)
+            free2 = np.flatnonzero(other.point_ids < 0)
+            if len(free1) < 8 or len(free2) < 8:
+                continue
+            # fundamental matrix from the poses: F21 = K^-T [t21]x R21 K^-1
+            T21 = other.T_c_w @ inv_se3(kf.T_c_w)
+            R21, t21 = T21[:3, :3], T21[:3, 3]
+            tx = np.array([[0, -t21[2], t21[1]], [t21[2], 0, -t21[0]], [-t21[1], t21[0], 0]])
+            Kinv = np.linalg.inv(K)
+            F21 = Kinv.T @ tx @ R21 @ Kinv
+            u1 = np.hstack([kf.feats.un[free1], np.ones((len(free1), 1))])
+            u2 = np.hstack([other.feats.un[free2], np.ones((len(free2), 1))])
+            lines = u1 @ F21.T  # epipolar lines in the other image, one per query
+            num = (lines @ u2.T) ** 2
+            den = (lines[:, :2] ** 2).sum(1, keepdims=True)
+            sig2 = self.level_sigma2[np.minimum(other.feats.octave[free2], len(self.level_sigma2) - 1)]
+            mask = num / np.maximum(den, 1e-12) < 3.84 * sig2[None, :]
+            mask &= np.abs(kf.feats.octave[free1][:, None] - other.feats.octave[free2][None, :]) <= 1
+            qi, ti = match_brute_force(kf.feats.desc[free1], other.feats.desc[free2], ratio=0.7,
+                                       max_dist=TH_LOW, mask=mask)
+            if len(qi) == 0:
+                continue
+            i1, i2 = free1[qi], free2[ti]
+            xn1 = self.camera.normalized(kf.feats.un[i1])
+            xn2 = self.camera.normalized(other.feats.un[i2])
+            X = triangulate(kf.T_c_w, other.T_c_w, xn1, xn2)
+            # parallax, depth and reprojection checks
+            r1 = np.hstack([xn1, np.ones((len(xn1), 1))]) @ Rwc1.T
+            r2 = np.hstack([xn2, np.ones((len(xn2), 1))]) @ other.T_c_w[:3, :3]
+            cosp = (r1 * r2).sum(1) / (np.linalg.norm(r1, axis=1) * np.linalg.norm(r2, axis=1))
+            uv1, z1 = project_points(kf.T_c_w, X, K)
+            uv2, z2 = project_points(other.T_c_w, X, K)
+            s1 = self.level_sigma2[np.minimum(kf.feats.octave[i1], len(self.level_sigma2) - 1)]
+            s2 = self.level_sigma2[np.minimum(other.feats.octave[i2], len(self.level_sigma2) - 1)]
+            e1 = ((uv1 - kf.feats.un[i1]) ** 2).sum(1) / s1
+            e2 = ((uv2 - other.feats.un[i2]) ** 2).sum(1) / s2
+            good = (cosp < 0.9998) & (z1 > 0) & (z2 > 0) & (e1 < CHI2_2DOF) & (e2 < CHI2_2DOF)
+            good &= np.all(np.isfinite(X), axis=1)
+            log.debug("kf %d-%d: free %d/%d mask %d matches %d cos %d z %d e %d good %d", kf.id, other.id,
+                      len(free1), len(free2), int(mask.sum()), len(qi), int((cosp < 0.9998).sum()),
+                      int(((z1 > 0) & (z2 > 0)).sum()), int(((e1 < CHI2_2DOF) & (e2 < CHI2_2DOF)).sum()),
+                      int(good.sum()))
+            if not good.any():
+                continue
+            with smap.lock:
+                # the keypoints may have been claimed meanwhile (another neighbour, or fusion)
+                still = (kf.point_ids[i1[good]] < 0) & (other.point_ids[i2[good]] < 0)
+                g = np.flatnonzero(good)[still]
+                if len(g) == 0:
+                    continue
+                ids = smap.add_points(X[g], kf.feats.desc[i1[g]], other, i2[g], kf, i1[g])
+            self.recent_points.extend(ids.tolist())
+            self.stats["created"] = self.stats.get("created", 0) + len(ids)
+            created += len(ids)
+        log.debug("keyframe %d: %d new map points", kf.id, created)
+
+    def _project_into(self, src: Keyframe, dst: Keyframe) -> int:
+        """Add observations in ``dst`` of ``src``'s points it does not see yet (search by projection)."""
+        smap = self.map
+        with smap.lock:
+            idx = np.flatnonzero(src.point_ids >= 0)
+            pids = src.point_ids[idx]
+            keep = smap.valid[pids] & ~np.isin(pids, dst.point_ids)
+            idx, pids = idx[keep], pids[keep]
+            if len(pids) == 0:
+                return 0
+            X = smap.pos[pids].copy()
+            desc = smap.desc[pids].copy()
+        uv, z = project_points(dst.T_c_w, X, self.camera.K)
+        lo, hi = dst.feats.un.min(0), dst.feats.un.max(0)
+        inside = (z > 0) & np.all(uv >= lo, axis=1) & np.all(uv <= hi, axis=1)
+        sel = np.flatnonzero(inside)
+        if len(sel) == 0:
+            return 0
+        octv = src.feats.octave[idx[sel]].astype(np.int64)
+        radius = 3.0 * self.level_sigma2[np.minimum(octv, len(self.level_sigma2) - 1)] ** 0.5
+        q, t = match_windowed(uv[sel], desc[sel], dst.feats, radius, oct_lo=octv - 2, oct_hi=octv + 2,
+                              max_dist=TH_LOW, ratio=0.8, available=dst.point_ids < 0)
+        if len(q) == 0:
+            return 0
+        s2 = self.level_sigma2[np.minimum(dst.feats.octave[t], len(self.level_sigma2) - 1)]
+        e2 = ((uv[sel[q]] - dst.feats.un[t]) ** 2).sum(1) / s2
+        good = e2 < CHI2_2DOF
+        q, t = q[good], t[good]
+        with smap.lock:
+            added = 0
+            for pid, kp in zip(pids[sel[q]].tolist(), t.tolist(), strict=True):
+                if smap.valid[pid] and dst.point_ids[kp] < 0 and dst.id not in smap.obs[pid]:
+                    dst.point_ids[kp] = pid
+                    smap.obs[pid][dst.id] = kp
+                    added += 1
+        return added
+
+    def _fuse(self, kf: Keyframe) -> None:
+        with self.map.lock:
+            neigh = self.map.covisible(kf, self.neighbours)
+        added = 0
+        for other in neigh:
+            added += self._project_into(kf, other)
+            added += self._project_into(other, kf)
+        self.stats["fused_obs"] = self.stats.get("fused_obs", 0) + added
+
+    def _local_ba(self, kf: Keyframe) -> None:
+        with self.map.lock:
+            window = [kf, *self.map.covisible(kf, self.ba_window - 1)]
+        n = bundle_adjust(self.map, self.camera, self.level_sigma2, window, max_nfev=self.ba_nfev,
+                          should_stop=self._abort.is_set if self.threaded else None)
+        self.stats["ba_removed_obs"] = self.stats.get("ba_removed_obs", 0) + n

@@ -1,0 +1,143 @@
+"""The ``orb_tracker`` node: camera frames in, camera poses out (with a tracking state on every pose).
+
+Optional inputs: ``prior`` (poses, e.g. IMU dead reckoning or the fusion graph) and ``prior_twist``
+(velocities); either gives the motion model the camera's relative motion between two frames.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import ClassVar
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from fusionkit.core.frames import exp_so3, inv_se3
+from fusionkit.core.node import NodeContext
+from fusionkit.core.profiling import TaskRecord
+from fusionkit.core.types import CameraFrame, PoseEstimate, Record, TwistEstimate
+from fusionkit.plugins.orb_tracker.camera import CameraModel
+from fusionkit.plugins.orb_tracker.config import OrbTrackerConfig
+from fusionkit.plugins.orb_tracker.features import to_grey
+from fusionkit.plugins.orb_tracker.tracking import INITIALIZING, LOST, Tracker
+
+__all__ = ["OrbTracker"]
+
+Arr = np.ndarray
+
+
+class OrbTracker:
+    """Monocular ORB visual SLAM front end with a local-mapping back end (see ``tracking.py``)."""
+
+    plugin_name: ClassVar[str] = "orb_tracker"
+    kind: ClassVar[str] = "source"
+    Config: ClassVar[type[OrbTrackerConfig]] = OrbTrackerConfig
+    inputs: ClassVar[dict[str, str]] = {"camera": "camera", "prior": "pose", "prior_twist": "twist"}
+    optional_inputs: ClassVar[tuple[str, ...]] = ("prior", "prior_twist")
+    outputs: ClassVar[dict[str, str]] = {"pose": "pose"}
+
+    def __init__(self, name: str, config: OrbTrackerConfig, ctx: NodeContext) -> None:
+        self.name = name
+        self.c = config
+        self.ctx = ctx
+        self.camera = CameraModel.from_config(config.camera)
+        self.T_body_cam = np.asarray(config.T_body_cam, dtype=float) if config.T_body_cam is not None else None
+        self.tracker: Tracker | None = None
+        if self.camera is None:
+            ctx.log.warning("%s: camera.intrinsics is not set: every frame is reported 'lost' until the "
+                            "node is configured with a calibration", name)
+        else:
+            self.tracker = Tracker(config, self.camera, task=ctx.task, record=self._record_task)
+        self._t_last: int | None = None
+        self._last_state = INITIALIZING
+        self._T_w_c_last = np.eye(4)
+        self._prior_poses: deque[tuple[int, Arr]] = deque(maxlen=400)
+        self._prior_twists: deque[tuple[int, Arr, Arr]] = deque(maxlen=400)
+
+    def _record_task(self, task: str, start_s: float, duration_s: float) -> None:
+        """Back-end timings: appended as records of their own (the profiler's task stack is per thread)."""
+        if self.ctx.profiler.enabled:
+            self.ctx.profiler.records.append(TaskRecord(self.name, f"local_mapping/{task}", start_s, duration_s))
+
+    # ---- inputs
+    def process(self, port: str, record: Record) -> None:
+        if port == "prior":
+            if isinstance(record, PoseEstimate):
+                self._prior_poses.append((record.t_ns, record.matrix()))
+            return
+        if port == "prior_twist":
+            if isinstance(record, TwistEstimate):
+                self._prior_twists.append((record.t_ns, np.asarray(record.linear_m_s, float),
+                                           np.asarray(record.angular_rad_s, float)))
+            return
+        if not isinstance(record, CameraFrame):
+            self.ctx.count("unexpected_records")
+            return
+        if self._t_last is not None and record.t_ns <= self._t_last:
+            self.ctx.count("frames_out_of_order")
+            self.ctx.log.warning("%s: frame at t_ns=%d is not after the previous one (%d): skipped", self.name,
+                                 record.t_ns, self._t_last)
+            return
+        t_prev = self._t_last
+        self._t_last = record.t_ns
+        img = np.asarray(record.image)
+        if img.ndim not in (2, 3) or img.size == 0:
+            self.ctx.count("frames_unreadable")
+            self._emit(record.t_ns, LOST)
+            return
+        if self.tracker is None:
+            self.ctx.count("frames_without_calibration")
+            self._emit(record.t_ns, LOST)
+            return
+        prior = self._prior_motion(t_prev, record.t_ns) if t_prev is not None else None
+        with self.ctx.task("track"):
+            state, T_c_w = self.tracker.track(record.t_ns, to_grey(img), prior)
+        if state != self._last_state:
+            self.ctx.log.info("%s: tracking %s -> %s at t_ns=%d", self.name, self._last_state, state, record.t_ns)
+            self.ctx.count(f"state_{state}")
+        self._last_state = state
+        if state != LOST:
+            self._T_w_c_last = inv_se3(T_c_w)
+        self._emit(record.t_ns, state)
+
+    def _emit(self, t_ns: int, state: str) -> None:
+        T = self._T_w_c_last
+        q = Rotation.from_matrix(T[:3, :3]).as_quat()
+        self.ctx.emit("pose", PoseEstimate(t_ns, T[:3, 3].copy(), q, self.c.world_frame, self.c.camera_frame,
+                                           None, state))
+
+    # ---- priors
+    def _cam_motion(self, T_b0_b1: Arr) -> Arr:
+        """Relative body motion -> the camera's ``T_c1_c0``."""
+        T_c0_c1 = T_b0_b1 if self.T_body_cam is None else inv_se3(self.T_body_cam) @ T_b0_b1 @ self.T_body_cam
+        return inv_se3(T_c0_c1)
+
+    def _prior_motion(self, t0: int, t1: int) -> Arr | None:
+        if self.c.prior_weight == "ignore":
+            return None
+        if self._prior_poses:
+            a = _pose_at(self._prior_poses, t0)
+            b = _pose_at(self._prior_poses, t1)
+            if a is not None and b is not None:
+                return self._cam_motion(inv_se3(a) @ b)
+        if self._prior_twists:
+            tw = min(self._prior_twists, key=lambda x: abs(x[0] - t1))
+            if abs(tw[0] - t1) < 0.5e9:
+                dt = (t1 - t0) / 1e9
+                T = np.eye(4)
+                T[:3, :3] = exp_so3(tw[2] * dt)
+                T[:3, 3] = tw[1] * dt
+                return self._cam_motion(T)
+        return None
+
+    def close(self) -> None:
+        if self.tracker is not None:
+            self.tracker.close()
+            for key, n in {**self.tracker.counters, **self.tracker.mapper.stats}.items():
+                self.ctx.count(key, n)
+
+
+def _pose_at(poses: deque[tuple[int, Arr]], t_ns: int, tol_ns: int = 100_000_000) -> Arr | None:
+    """The prior pose nearest ``t_ns`` (within ``tol_ns``), or None."""
+    best = min(poses, key=lambda x: abs(x[0] - t_ns))
+    return best[1] if abs(best[0] - t_ns) <= tol_ns else None

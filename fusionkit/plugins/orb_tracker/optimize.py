@@ -1,0 +1,346 @@
+"""Geometry and optimization: triangulation, pose-only Gauss-Newton (Huber), local bundle adjustment.
+
+Poses here are ``T_c_w`` (world -> camera, 4x4).  Reprojection residuals are in ideal pinhole pixels,
+whitened by the keypoint's octave sigma (``sigma^2 = scale^(2 * octave)``), so the chi-square
+thresholds of ORB-SLAM apply: 5.991 for 2 degrees of freedom at 95 %.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares
+from scipy.sparse import csr_matrix
+from scipy.spatial.transform import Rotation
+
+from fusionkit.core.frames import exp_so3
+
+__all__ = [
+    "CHI2_2DOF",
+    "BAProblem",
+    "optimize_pose",
+    "orthonormalize",
+    "project_points",
+    "solve_local_ba",
+    "solve_local_ba_scipy",
+    "triangulate",
+]
+
+Arr = NDArray[np.float64]
+CHI2_2DOF = 5.991
+
+
+def orthonormalize(T: Arr) -> Arr:
+    """``T`` with its rotation block projected back onto SO(3) (SVD): products of poses drift off it."""
+    out = np.array(T, dtype=float, copy=True)
+    U, _, Vt = np.linalg.svd(out[..., :3, :3])
+    D = np.ones(U.shape[:-1])
+    D[..., -1] = np.sign(np.linalg.det(U @ Vt))
+    out[..., :3, :3] = (U * D[..., None, :]) @ Vt
+    return out
+
+
+def project_points(T_c_w: Arr, X_w: Arr, K: Arr) -> tuple[Arr, Arr]:
+    """World points (N, 3) seen from ``T_c_w``: ideal pixels (N, 2) and depths (N,)."""
+    X_c = X_w @ T_c_w[:3, :3].T + T_c_w[:3, 3]
+    z = X_c[:, 2]
+    zs = np.where(np.abs(z) > 1e-9, z, 1e-9)
+    uv = np.stack([K[0, 0] * X_c[:, 0] / zs + K[0, 2], K[1, 1] * X_c[:, 1] / zs + K[1, 2]], axis=1)
+    return uv, z
+
+
+def triangulate(T1_c_w: Arr, T2_c_w: Arr, xn1: Arr, xn2: Arr) -> Arr:
+    """Linear (DLT) triangulation of normalized image points (N, 2) in two views -> world points (N, 3)."""
+    P1, P2 = T1_c_w[:3], T2_c_w[:3]
+    # Each view gives two rows: x * P[2] - P[0], y * P[2] - P[1]; solve A X = 0 by SVD, batched.
+    A = np.empty((len(xn1), 4, 4))
+    A[:, 0] = xn1[:, :1] * P1[2] - P1[0]
+    A[:, 1] = xn1[:, 1:2] * P1[2] - P1[1]
+    A[:, 2] = xn2[:, :1] * P2[2] - P2[0]
+    A[:, 3] = xn2[:, 1:2] * P2[2] - P2[1]
+    _, _, vt = np.linalg.svd(A)
+    X = vt[:, -1]
+    w = X[:, 3:4]
+    w = np.where(np.abs(w) > 1e-12, w, 1e-12)
+    return X[:, :3] / w
+
+
+def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rounds: int = 4,
+                  iterations: int = 10) -> tuple[Arr, NDArray[np.bool_]]:
+    """Pose-only Gauss-Newton with a Huber kernel; outliers re-classified each round (chi2 5.991).
+
+    Update on the left: ``R <- exp(phi) R``, ``t <- exp(phi) t + rho``; the Jacobian of the residual
+    ``r = pi(X_c) - uv`` is ``J_pi(X_c) @ [I | -hat(X_c)]``.
+    Returns the optimized pose and the inlier mask.
+    """
+    T = T_c_w.copy()
+    n = len(X_w)
+    inlier = np.ones(n, dtype=bool)
+    if n < 4:
+        return T, np.zeros(n, dtype=bool)
+    fx, fy = K[0, 0], K[1, 1]
+    delta = np.sqrt(CHI2_2DOF)
+    for _round in range(rounds):
+        for _ in range(iterations):
+            R, t = T[:3, :3], T[:3, 3]
+            Xc = X_w @ R.T + t
+            z = np.maximum(Xc[:, 2], 1e-6)
+            iz = 1.0 / z
+            u = fx * Xc[:, 0] * iz + K[0, 2]
+            v = fy * Xc[:, 1] * iz + K[1, 2]
+            r = np.stack([u - uv[:, 0], v - uv[:, 1]], axis=1)
+            e2 = (r * r).sum(1) * inv_sigma2
+            e = np.sqrt(e2)
+            # Huber IRLS weight on the whitened error; outliers weigh nothing
+            w = np.where(e <= delta, 1.0, delta / np.maximum(e, 1e-12)) * inv_sigma2 * inlier
+            Jp = np.zeros((n, 2, 3))
+            Jp[:, 0, 0] = fx * iz
+            Jp[:, 0, 2] = -fx * Xc[:, 0] * iz * iz
+            Jp[:, 1, 1] = fy * iz
+            Jp[:, 1, 2] = -fy * Xc[:, 1] * iz * iz
+            # dXc/d(rho, phi) = [I, -hat(Xc)]
+            Jx = np.zeros((n, 3, 6))
+            Jx[:, 0, 0] = Jx[:, 1, 1] = Jx[:, 2, 2] = 1.0
+            Jx[:, 0, 4], Jx[:, 0, 5] = Xc[:, 2], -Xc[:, 1]
+            Jx[:, 1, 3], Jx[:, 1, 5] = -Xc[:, 2], Xc[:, 0]
+            Jx[:, 2, 3], Jx[:, 2, 4] = Xc[:, 1], -Xc[:, 0]
+            J = Jp @ Jx  # (n, 2, 6)
+            H = np.einsum("nki,n,nkj->ij", J, w, J)
+            g = np.einsum("nki,n,nk->i", J, w, r)
+            try:
+                dx = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
+            except np.linalg.LinAlgError:
+                break
+            dR = exp_so3(dx[3:])
+            T[:3, :3] = dR @ R
+            T[:3, 3] = dR @ t + dx[:3]
+            if float(dx @ dx) < 1e-12:
+                break
+        uvp, z = project_points(T, X_w, K)
+        e2 = ((uvp - uv) ** 2).sum(1) * inv_sigma2
+        inlier = (e2 < CHI2_2DOF) & (z > 0)
+        if inlier.sum() < 6:
+            break
+    return orthonormalize(T), inlier
+
+
+@dataclass
+class BAProblem:
+    """A local bundle adjustment: keyframe poses, points and the observations linking them.
+
+    ``fixed`` marks poses held constant (gauge and the keyframes that only see local points).
+    ``obs_kf``/``obs_pt`` index ``poses``/``points``; ``uv`` are ideal pixels, ``inv_sigma`` their 1/sigma.
+    """
+
+    poses: Arr  # (K, 4, 4) T_c_w
+    fixed: NDArray[np.bool_]  # (K,)
+    points: Arr  # (P, 3)
+    obs_kf: NDArray[np.intp]
+    obs_pt: NDArray[np.intp]
+    uv: Arr  # (M, 2)
+    inv_sigma: Arr  # (M,)
+
+
+def solve_local_ba_scipy(prob: BAProblem, K: Arr, *, max_nfev: int = 15,
+                   should_stop: object = None) -> tuple[Arr, Arr, NDArray[np.bool_]]:
+    """Refine free poses and all points with scipy's sparse trust-region least squares (Huber loss).
+
+    Parameters: per free keyframe a rotation vector ``phi`` (``R = exp(phi) R0``) and its translation;
+    per point its 3 coordinates.  The Jacobian is finite-differenced with ``jac_sparsity`` (each
+    residual depends on one pose and one point), so a handful of column groups suffice.
+    Returns the new poses, points and the mask of observations whose chi-square is below 5.991.
+    """
+    free = np.flatnonzero(~prob.fixed)
+    n_free, n_pts = len(free), len(prob.points)
+    slot = -np.ones(len(prob.poses), dtype=np.intp)
+    slot[free] = np.arange(n_free)
+    R0 = prob.poses[:, :3, :3]
+    x0 = np.concatenate([np.hstack([np.zeros((n_free, 3)), prob.poses[free, :3, 3]]).ravel(),
+                         prob.points.ravel()])
+    obs_slot = slot[prob.obs_kf]
+    m = len(prob.obs_kf)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+
+    def unpack(x: Arr) -> tuple[Arr, Arr, Arr]:
+        pose_p = x[: 6 * n_free].reshape(n_free, 6)
+        pts = x[6 * n_free:].reshape(n_pts, 3)
+        R = R0.copy()
+        t = prob.poses[:, :3, 3].copy()
+        if n_free:
+            R[free] = Rotation.from_rotvec(pose_p[:, :3]).as_matrix() @ R0[free]
+            t[free] = pose_p[:, 3:]
+        return R, t, pts
+
+    def residuals(x: Arr) -> Arr:
+        R, t, pts = unpack(x)
+        Xc = np.einsum("mij,mj->mi", R[prob.obs_kf], pts[prob.obs_pt]) + t[prob.obs_kf]
+        z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+        u = fx * Xc[:, 0] / z + cx
+        v = fy * Xc[:, 1] / z + cy
+        return (np.stack([u - prob.uv[:, 0], v - prob.uv[:, 1]], axis=1) * prob.inv_sigma[:, None]).ravel()
+
+    rows = np.arange(2 * m)
+    row_obs = rows // 2
+    cols_list = []
+    rows_list = []
+    has_pose = obs_slot[row_obs] >= 0
+    for k in range(6):
+        rows_list.append(rows[has_pose])
+        cols_list.append(6 * obs_slot[row_obs[has_pose]] + k)
+    for k in range(3):
+        rows_list.append(rows)
+        cols_list.append(6 * n_free + 3 * prob.obs_pt[row_obs] + k)
+    rr = np.concatenate(rows_list)
+    cc = np.concatenate(cols_list)
+    sparsity = csr_matrix((np.ones(len(rr), dtype=np.int8), (rr, cc)), shape=(2 * m, len(x0)))
+
+    callback = None
+    if callable(should_stop):
+        def callback(intermediate_result: object) -> None:
+            if should_stop():
+                raise StopIteration
+
+    res = least_squares(residuals, x0, jac="2-point", jac_sparsity=sparsity, method="trf", loss="huber",
+                        f_scale=float(np.sqrt(CHI2_2DOF)), x_scale="jac", max_nfev=max_nfev,
+                        tr_solver="lsmr", xtol=1e-6, ftol=1e-6, callback=callback)
+    R, t, pts = unpack(res.x)
+    poses = prob.poses.copy()
+    poses[:, :3, :3] = R
+    poses[:, :3, 3] = t
+    r = residuals(res.x).reshape(-1, 2)
+    ok = (r * r).sum(1) < CHI2_2DOF
+    return poses, pts, ok
+
+
+def _huber(e2: Arr, delta: float) -> tuple[Arr, Arr]:
+    """Huber cost of whitened squared errors and its IRLS weight."""
+    e = np.sqrt(e2)
+    cost = np.where(e <= delta, e2, 2.0 * delta * e - delta * delta)
+    w = np.where(e <= delta, 1.0, delta / np.maximum(e, 1e-12))
+    return cost, w
+
+
+def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
+                   should_stop: object = None) -> tuple[Arr, Arr, NDArray[np.bool_]]:
+    """Levenberg-Marquardt over free poses and points, points eliminated by the Schur complement.
+
+    Each observation's whitened residual ``r = (pi(R X + t) - uv) / sigma`` has the Jacobians
+    ``J_c = J_pi [I | -hat(X_c)]`` (pose, left update as in :func:`optimize_pose`) and
+    ``J_p = J_pi R`` (point).  Normal equations ``[U W; W^T V] [dc; dp] = -[g_c; g_p]`` are reduced
+    to ``(U - W V^-1 W^T) dc = -g_c + W V^-1 g_p`` (dense, 6 x free keyframes), then
+    ``dp = V^-1 (-g_p - W^T dc)``.  Huber weights (delta = sqrt(5.991)) are refreshed every iteration.
+    Same inputs and outputs as :func:`solve_local_ba_scipy`.
+    """
+    poses = prob.poses.copy()
+    pts = prob.points.copy()
+    n_kf, n_pt = len(poses), len(pts)
+    free = np.flatnonzero(~prob.fixed)
+    slot = -np.ones(n_kf, dtype=np.intp)
+    slot[free] = np.arange(len(free))
+    nf = len(free)
+    okf, opt = prob.obs_kf, prob.obs_pt
+    s_obs = slot[okf]
+    has_c = s_obs >= 0
+    isg = prob.inv_sigma
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    delta = float(np.sqrt(CHI2_2DOF))
+
+    # observation pairs that share a point, both with free poses (blocks of the reduced system)
+    oc = np.flatnonzero(has_c)
+    order = oc[np.argsort(opt[oc], kind="stable")]
+    pt_sorted = opt[order]
+    counts = np.bincount(pt_sorted, minlength=n_pt)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    reps = counts[pt_sorted]
+    pa = np.repeat(order, reps)
+    offs = np.arange(len(pa)) - np.repeat(np.cumsum(reps) - reps, reps)
+    pb = order[np.repeat(starts[pt_sorted], reps) + offs]
+
+    def residual(P: Arr, X: Arr) -> tuple[Arr, Arr]:
+        R = P[okf, :3, :3]
+        Xc = np.einsum("mij,mj->mi", R, X[opt]) + P[okf, :3, 3]
+        z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+        r = np.stack([fx * Xc[:, 0] / z + cx - prob.uv[:, 0], fy * Xc[:, 1] / z + cy - prob.uv[:, 1]], 1)
+        return r * isg[:, None], Xc
+
+    def total_cost(r: Arr) -> float:
+        return float(_huber((r * r).sum(1), delta)[0].sum())
+
+    r, Xc = residual(poses, pts)
+    cost = total_cost(r)
+    lam = 1e-3
+    for _ in range(max_iterations):
+        if callable(should_stop) and should_stop():
+            break
+        w = _huber((r * r).sum(1), delta)[1]
+        z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+        iz = 1.0 / z
+        Jpi = np.zeros((len(r), 2, 3))
+        Jpi[:, 0, 0] = fx * iz
+        Jpi[:, 0, 2] = -fx * Xc[:, 0] * iz * iz
+        Jpi[:, 1, 1] = fy * iz
+        Jpi[:, 1, 2] = -fy * Xc[:, 1] * iz * iz
+        Jpi *= isg[:, None, None]
+        Jx = np.zeros((len(r), 3, 6))
+        Jx[:, 0, 0] = Jx[:, 1, 1] = Jx[:, 2, 2] = 1.0
+        Jx[:, 0, 4], Jx[:, 0, 5] = Xc[:, 2], -Xc[:, 1]
+        Jx[:, 1, 3], Jx[:, 1, 5] = -Xc[:, 2], Xc[:, 0]
+        Jx[:, 2, 3], Jx[:, 2, 4] = Xc[:, 1], -Xc[:, 0]
+        Jc = Jpi @ Jx  # (m, 2, 6)
+        Jp = Jpi @ poses[okf, :3, :3]  # (m, 2, 3)
+        wJc = Jc * w[:, None, None]
+        wJp = Jp * w[:, None, None]
+        U = np.zeros((nf, 6, 6))
+        np.add.at(U, s_obs[has_c], np.einsum("mki,mkj->mij", wJc[has_c], Jc[has_c]))
+        gc = np.zeros((nf, 6))
+        np.add.at(gc, s_obs[has_c], np.einsum("mki,mk->mi", wJc[has_c], r[has_c]))
+        V = np.zeros((n_pt, 3, 3))
+        np.add.at(V, opt, np.einsum("mki,mkj->mij", wJp, Jp))
+        gp = np.zeros((n_pt, 3))
+        np.add.at(gp, opt, np.einsum("mki,mk->mi", wJp, r))
+        W = np.einsum("mki,mkj->mij", wJc, Jp)  # (m, 6, 3), rows without a free pose unused
+        while True:
+            Vd = V + (lam * np.einsum("nii->ni", V) + 1e-9)[:, :, None] * np.eye(3)
+            Vinv = np.linalg.inv(Vd)
+            if nf:
+                Ud = U + (lam * np.einsum("nii->ni", U) + 1e-9)[:, :, None] * np.eye(6)
+                Y = np.einsum("mij,mjk->mik", W, Vinv[opt])  # (m, 6, 3)
+                S = np.zeros((nf, nf, 6, 6))
+                S[np.arange(nf), np.arange(nf)] = Ud
+                np.add.at(S, (s_obs[pa], s_obs[pb]), -np.einsum("mij,mkj->mik", Y[pa], W[pb]))
+                b = -gc.copy()
+                np.add.at(b, s_obs[has_c], np.einsum("mij,mj->mi", Y[has_c], gp[opt[has_c]]))
+                S2 = S.transpose(0, 2, 1, 3).reshape(6 * nf, 6 * nf)
+                try:
+                    dc = np.linalg.solve(S2, b.ravel()).reshape(nf, 6)
+                except np.linalg.LinAlgError:
+                    dc = np.zeros((nf, 6))
+                rhs = -gp.copy()
+                np.add.at(rhs, opt[has_c], -np.einsum("mij,mi->mj", W[has_c], dc[s_obs[has_c]]))
+            else:
+                dc = np.zeros((0, 6))
+                rhs = -gp
+            dp = np.einsum("nij,nj->ni", Vinv, rhs)
+            new_poses = poses.copy()
+            for s_i, k in enumerate(free.tolist()):
+                dR = exp_so3(dc[s_i, 3:])
+                new_poses[k, :3, :3] = dR @ poses[k, :3, :3]
+                new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + dc[s_i, :3]
+            new_pts = pts + dp
+            r_new, Xc_new = residual(new_poses, new_pts)
+            c_new = total_cost(r_new)
+            if np.isfinite(c_new) and c_new < cost:
+                converged = (cost - c_new) < 1e-6 * cost
+                poses, pts, r, Xc, cost = new_poses, new_pts, r_new, Xc_new, c_new
+                lam = max(lam / 3.0, 1e-7)
+                break
+            lam *= 4.0
+            if lam > 1e4:
+                converged = True
+                break
+        if converged:
+            break
+    ok = ((r * r).sum(1) < CHI2_2DOF) & (Xc[:, 2] > 0)
+    return orthonormalize(poses), pts, ok

@@ -1,0 +1,422 @@
+"""Tracking: one frame in, a pose and a state out (initializing, ok, lost).
+
+Per frame: ORB extraction; while no map, two-view initialization; then a constant-velocity motion
+model (or an external prior) predicts the pose, the last frame's points are searched by projection,
+the pose is refined by a robust pose-only optimization, and the local map (points of the covisible
+keyframes) is searched and optimized again.  When the motion model fails, the reference keyframe is
+matched by descriptors; when that fails, the frame is lost and relocalization (PnP RANSAC against
+every map point) is tried on the following frames.  Keyframes go to the local mapper.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from fusionkit.core.frames import inv_se3
+from fusionkit.plugins.orb_tracker.camera import CameraModel
+from fusionkit.plugins.orb_tracker.config import OrbTrackerConfig
+from fusionkit.plugins.orb_tracker.features import Features, OrbExtractor
+from fusionkit.plugins.orb_tracker.initializer import reconstruct
+from fusionkit.plugins.orb_tracker.mapping import LocalMapper, bundle_adjust
+from fusionkit.plugins.orb_tracker.matching import (
+    TH_HIGH,
+    TH_LOW,
+    match_brute_force,
+    match_windowed,
+    orientation_consistent,
+)
+from fusionkit.plugins.orb_tracker.optimize import optimize_pose, orthonormalize, project_points
+from fusionkit.plugins.orb_tracker.slam_map import Keyframe, SlamMap
+
+__all__ = ["Frame", "Tracker"]
+
+log = logging.getLogger(__name__)
+Arr = NDArray[np.float64]
+
+INITIALIZING, OK, LOST = "initializing", "ok", "lost"
+
+
+@dataclass
+class Frame:
+    """A tracked frame: features, pose ``T_c_w`` and the map point matched to each keypoint (-1: none)."""
+
+    t_ns: int
+    feats: Features
+    T_c_w: Arr
+    point_ids: NDArray[np.int64]
+    ref_kf: Keyframe | None = None
+    T_rel: Arr | None = None  # T_c_refkf: pose relative to the reference keyframe when tracked
+
+    def refresh(self) -> None:
+        """Follow the reference keyframe after the back end moved it (ORB-SLAM's UpdateLastFrame)."""
+        if self.ref_kf is not None and self.T_rel is not None and not self.ref_kf.bad:
+            self.T_c_w = orthonormalize(self.T_rel @ self.ref_kf.T_c_w)
+
+
+def _null_task(name: str) -> contextlib.AbstractContextManager[None]:
+    return contextlib.nullcontext()
+
+
+class Tracker:
+    """Monocular ORB tracking with a map and a local mapper (see the module docstring)."""
+
+    def __init__(self, cfg: OrbTrackerConfig, camera: CameraModel,
+                 task: Callable[[str], Any] = _null_task,
+                 record: Callable[[str, float, float], None] | None = None) -> None:
+        self.cfg = cfg
+        self.camera = camera
+        self.task = task
+        self._record = record
+        self.extractor = OrbExtractor(cfg.n_features, cfg.scale_factor, cfg.n_levels, cfg.fast_threshold,
+                                      cfg.grid_cols, cfg.grid_rows)
+        self.sigma2 = self.extractor.level_sigma2
+        self.counters: dict[str, int] = {}
+        self._reset_map()
+
+    # ---- state
+    def _reset_map(self) -> None:
+        old = getattr(self, "mapper", None)
+        if old is not None:
+            old.stop()
+        self.map = SlamMap()
+        self.mapper = LocalMapper(self.map, self.camera, self.sigma2, ba_window=self.cfg.ba_window,
+                                  neighbours=self.cfg.triangulation_neighbours, ba_nfev=self.cfg.ba_iterations,
+                                  record=self._record)
+        if self.cfg.mapping == "thread":
+            self.mapper.start()
+        self.state = INITIALIZING
+        self.init_ref: Frame | None = None
+        self.init_ref_age = 0
+        self.last: Frame | None = None
+        self.ref_kf: Keyframe | None = None
+        self.velocity: Arr | None = None  # T_cur_last of the last tracked step, per frame
+        self.frames_since_kf = 0
+        self.lost_frames = 0
+        self.T_c_w_last_good = np.eye(4)
+        self.n_inliers = 0
+        self.scale_samples: list[float] = []
+
+    def _count(self, key: str, n: int = 1) -> None:
+        self.counters[key] = self.counters.get(key, 0) + n
+
+    def close(self) -> None:
+        self.mapper.stop()
+        if self.cfg.mapping == "inline":
+            self.mapper.process_pending()
+
+    # ---- entry point
+    def track(self, t_ns: int, grey: NDArray[np.uint8], prior_T_cur_last: Arr | None = None) -> tuple[str, Arr]:
+        """Track one grey image; returns (state, ``T_c_w``).  ``prior_T_cur_last``: the camera's
+        relative motion since the previous frame from an external source (metres)."""
+        with self.task("orb_extract"):
+            feats = self.extractor.extract(grey, self.camera)
+        self._count("frames")
+        if self.mapper.error is not None:
+            raise RuntimeError("local mapping thread failed") from self.mapper.error
+        if self.state == INITIALIZING:
+            with self.task("initialize"):
+                self._initialize(t_ns, feats)
+            T = self.last.T_c_w if (self.state == OK and self.last is not None) else np.eye(4)
+            return self.state, T
+        frame = Frame(t_ns, feats, np.eye(4), -np.ones(len(feats), dtype=np.int64))
+        ok = False
+        if self.state == OK and self.last is not None:
+            with self.map.lock:
+                self.last.refresh()
+            ok = self._track_ok(frame, prior_T_cur_last)
+        else:
+            if self.cfg.relocalize:
+                with self.task("relocalize"):
+                    ok = self._relocalize(frame)
+                if ok:
+                    self._count("relocalizations")
+        if ok:
+            with self.task("track_local_map"):
+                ok = self._track_local_map(frame)
+        if ok:
+            if self.last is not None and self.state == OK:
+                self.velocity = orthonormalize(frame.T_c_w @ inv_se3(self.last.T_c_w))
+            self.state = OK
+            self.lost_frames = 0
+            self.last = frame
+            self.T_c_w_last_good = frame.T_c_w
+            self.frames_since_kf += 1
+            if self._need_keyframe(frame):
+                with self.task("keyframe_insertion"):
+                    self._insert_keyframe(frame)
+            if self.ref_kf is not None:
+                frame.ref_kf = self.ref_kf
+                frame.T_rel = frame.T_c_w @ inv_se3(self.ref_kf.T_c_w)
+            if self.mapper.threaded is False:
+                self.mapper.process_pending()
+            return OK, frame.T_c_w
+        self._count("lost_frames")
+        self.state = LOST
+        self.lost_frames += 1
+        if (self.lost_frames >= self.cfg.reset_after_lost_frames
+                and len(self.map.keyframes) <= self.cfg.reset_max_keyframes):
+            log.warning("tracking lost for %d frames with a map of %d keyframes: resetting the map",
+                        self.lost_frames, len(self.map.keyframes))
+            self._count("map_resets")
+            self._reset_map()
+            return INITIALIZING, self.T_c_w_last_good
+        return LOST, self.T_c_w_last_good
+
+    # ---- initialization
+    def _initialize(self, t_ns: int, feats: Features) -> None:
+        if len(feats) < self.cfg.init_min_matches:
+            self._count("init_too_few_features")
+            self.init_ref = None
+            return
+        cur = Frame(t_ns, feats, np.eye(4), -np.ones(len(feats), dtype=np.int64))
+        if self.init_ref is None:
+            self.init_ref, self.init_ref_age = cur, 0
+            return
+        self.init_ref_age += 1
+        res, reason, n = reconstruct(self.init_ref.feats, feats, self.camera, self.sigma2,
+                                     min_points=self.cfg.init_min_points,
+                                     min_parallax_deg=self.cfg.init_min_parallax_deg)
+        if res is None:
+            self._count("init_retries")
+            log.debug("initialization: %s", reason)
+            if n < self.cfg.init_min_matches or self.init_ref_age >= self.cfg.init_max_frames:
+                self.init_ref, self.init_ref_age = cur, 0
+            return
+        ref = self.init_ref
+        kf0 = Keyframe(self.map.new_keyframe_id(), ref.t_ns, np.eye(4), ref.feats,
+                       -np.ones(len(ref.feats), dtype=np.int64))
+        kf1 = Keyframe(self.map.new_keyframe_id(), t_ns, res.T_cur_ref, feats,
+                       -np.ones(len(feats), dtype=np.int64))
+        self.map.add_keyframe(kf0)
+        self.map.add_keyframe(kf1)
+        self.map.add_points(res.points_ref, feats.desc[res.idx_cur], kf0, res.idx_ref, kf1, res.idx_cur)
+        bundle_adjust(self.map, self.camera, self.sigma2, [kf0, kf1], fix_first=True, max_nfev=30)
+        # scale: median depth of the first keyframe = 1 map unit
+        depth = self.map.median_depth(kf0)
+        if not np.isfinite(depth) or depth <= 0 or self.map.tracked_points(kf1) < self.cfg.init_min_points // 2:
+            self._count("init_rejected_after_ba")
+            self._reset_map()
+            return
+        s = 1.0 / depth
+        with self.map.lock:
+            self.map.pos[: self.map.n] *= s
+            kf1.T_c_w = kf1.T_c_w.copy()
+            kf1.T_c_w[:3, 3] *= s
+        self.map.covisible(kf0, 1)
+        self.map.covisible(kf1, 1)
+        n_frames = max(self.init_ref_age, 1)
+        step = kf1.T_c_w.copy()
+        step[:3, 3] /= n_frames
+        self.velocity = step if n_frames == 1 else None
+        self.last = Frame(t_ns, feats, kf1.T_c_w.copy(), kf1.point_ids.copy(), kf1, np.eye(4))
+        self.ref_kf = kf1
+        self.frames_since_kf = 0
+        self.state = OK
+        self._count("initializations")
+        log.info("initialized (%s, %d points, parallax %.1f deg) after %d frames", res.model,
+                 len(res.points_ref), res.parallax_deg, n_frames)
+
+    # ---- tracking with a map
+    def _predict(self, prior_T_cur_last: Arr | None) -> Arr:
+        assert self.last is not None
+        V = self.velocity if self.velocity is not None else np.eye(4)
+        if prior_T_cur_last is not None and self.cfg.prior_weight != "ignore":
+            P = np.eye(4)
+            P[:3, :3] = prior_T_cur_last[:3, :3]
+            prior_norm = float(np.linalg.norm(prior_T_cur_last[:3, 3]))
+            if self.cfg.prior_weight == "full" and len(self.scale_samples) >= 3 and prior_norm > 1e-6:
+                P[:3, 3] = prior_T_cur_last[:3, 3] * float(np.median(self.scale_samples[-20:]))
+            else:
+                P[:3, 3] = V[:3, 3]
+            V = P
+            self._count("prior_used")
+        return orthonormalize(V @ self.last.T_c_w)
+
+    def _track_ok(self, frame: Frame, prior: Arr | None) -> bool:
+        assert self.last is not None
+        with self.task("track_motion_model"):
+            frame.T_c_w = self._predict(prior)
+            ok = self._track_last_frame(frame)
+        if not ok:
+            with self.task("track_reference_keyframe"):
+                ok = self._track_reference_keyframe(frame)
+            self._count("reference_keyframe_tracking")
+        if ok and prior is not None:
+            vis = float(np.linalg.norm((frame.T_c_w @ inv_se3(self.last.T_c_w))[:3, 3]))
+            pn = float(np.linalg.norm(prior[:3, 3]))
+            if pn > 1e-3:
+                self.scale_samples.append(vis / pn)
+        return ok
+
+    def _pose_from_matches(self, frame: Frame, kp_idx: NDArray[np.intp], pids: NDArray[np.int64],
+                           min_inliers: int) -> bool:
+        if len(kp_idx) < min_inliers:
+            return False
+        with self.map.lock:
+            X = self.map.pos[pids].copy()
+        isig2 = 1.0 / self.sigma2[np.minimum(frame.feats.octave[kp_idx], len(self.sigma2) - 1)]
+        T, inl = optimize_pose(frame.T_c_w, X, frame.feats.un[kp_idx], isig2, self.camera.K)
+        log.debug("pose optimization: %d matches, %d inliers", len(kp_idx), int(inl.sum()))
+        if inl.sum() < min_inliers:
+            return False
+        frame.T_c_w = T
+        frame.point_ids[:] = -1
+        frame.point_ids[kp_idx[inl]] = pids[inl]
+        self.n_inliers = int(inl.sum())
+        return True
+
+    def _track_last_frame(self, frame: Frame) -> bool:
+        last = self.last
+        assert last is not None
+        sel = np.flatnonzero(last.point_ids >= 0)
+        with self.map.lock:
+            sel = sel[self.map.valid[last.point_ids[sel]]]
+            X = self.map.pos[last.point_ids[sel]].copy()
+        if len(sel) < 10:
+            return False
+        uv, z = project_points(frame.T_c_w, X, self.camera.K)
+        octv = last.feats.octave[sel].astype(np.int64)
+        for factor in (1.0, 2.0):
+            radius = self.cfg.search_radius_px * factor * self.cfg.scale_factor ** octv
+            q, t = match_windowed(uv, last.feats.desc[sel], frame.feats, radius, oct_lo=octv - 1,
+                                  oct_hi=octv + 1, max_dist=TH_HIGH, ratio=np.inf)
+            keep = z[q] > 0
+            q, t = q[keep], t[keep]
+            if last.feats.angle is not None and frame.feats.angle is not None:
+                rot_ok = orientation_consistent(last.feats.angle[sel[q]], frame.feats.angle[t])
+                q, t = q[rot_ok], t[rot_ok]
+            log.debug("last-frame search: %d of %d projected, factor %.0f", len(q), len(sel), factor)
+            if len(q) >= 20:
+                return self._pose_from_matches(frame, t, last.point_ids[sel[q]], 10)
+        return False
+
+    def _track_reference_keyframe(self, frame: Frame) -> bool:
+        kf = self.ref_kf
+        if kf is None:
+            return False
+        with self.map.lock:
+            sel = np.flatnonzero(kf.point_ids >= 0)
+            sel = sel[self.map.valid[kf.point_ids[sel]]]
+            pids = kf.point_ids[sel].copy()
+        q, t = match_brute_force(kf.feats.desc[sel], frame.feats.desc, ratio=0.75, max_dist=TH_HIGH)
+        if len(q) < 15:
+            return False
+        assert self.last is not None
+        frame.T_c_w = self.last.T_c_w.copy()
+        return self._pose_from_matches(frame, t, pids[q], 10)
+
+    def _local_points(self, frame: Frame) -> NDArray[np.int64]:
+        """Points of the keyframes covisible with the reference keyframe and those seeing the frame's points."""
+        smap = self.map
+        with smap.lock:
+            kfs: dict[int, Keyframe] = {}
+            if self.ref_kf is not None and not self.ref_kf.bad:
+                kfs[self.ref_kf.id] = self.ref_kf
+                for kf in smap.covisible(self.ref_kf, self.cfg.local_keyframes):
+                    kfs[kf.id] = kf
+            # the newest keyframes too: they may still be in the mapper's queue
+            for kf in list(smap.keyframes.values())[-3:]:
+                kfs.setdefault(kf.id, kf)
+            if not kfs:
+                return np.zeros(0, dtype=np.int64)
+            pids = np.unique(np.concatenate([kf.point_ids[kf.point_ids >= 0] for kf in kfs.values()]))
+            return pids[smap.valid[pids]]
+
+    def _track_local_map(self, frame: Frame) -> bool:
+        if len(frame.feats) < self.cfg.min_tracked:
+            return False
+        pids = self._local_points(frame)
+        matched = frame.point_ids[frame.point_ids >= 0]
+        cand = np.setdiff1d(pids, matched, assume_unique=False)
+        if len(cand):
+            with self.map.lock:
+                X = self.map.pos[cand].copy()
+                desc = self.map.desc[cand].copy()
+                ref_dist = self.map.ref_dist[cand].copy()
+                ref_oct = self.map.ref_octave[cand].copy()
+            uv, z = project_points(frame.T_c_w, X, self.camera.K)
+            lo, hi = frame.feats.un.min(0) - 5, frame.feats.un.max(0) + 5  # the image's extent
+            inside = (z > 0) & np.all(uv >= lo, axis=1) & np.all(uv <= hi, axis=1)
+            centre = inv_se3(frame.T_c_w)[:3, 3]
+            dist = np.linalg.norm(X - centre, axis=1)
+            pred_f = ref_oct + np.log(ref_dist / np.maximum(dist, 1e-9)) / np.log(self.cfg.scale_factor)
+            # in the scale-invariance range of the point: a pyramid level could detect it here
+            inside &= (pred_f > -0.8) & (pred_f < self.cfg.n_levels - 0.2)
+            pred = np.clip(np.round(pred_f), 0, self.cfg.n_levels - 1).astype(np.int64)
+            idx = np.flatnonzero(inside)
+            with self.map.lock:
+                self.map.visible[cand[idx]] += 1
+            available = frame.point_ids < 0
+            radius = self.cfg.local_radius_px * self.cfg.scale_factor ** pred[idx]
+            q, t = match_windowed(uv[idx], desc[idx], frame.feats, radius, oct_lo=pred[idx] - 1,
+                                  oct_hi=pred[idx] + 1, max_dist=TH_HIGH, ratio=0.8, available=available,
+                                  ratio_same_level=True)
+            frame.point_ids[t] = cand[idx[q]]
+        kp = np.flatnonzero(frame.point_ids >= 0)
+        log.debug("local map: %d candidates, %d matched in total", len(cand), len(kp))
+        ok = self._pose_from_matches(frame, kp, frame.point_ids[kp].copy(), self.cfg.min_tracked)
+        if ok:
+            with self.map.lock:
+                found = frame.point_ids[frame.point_ids >= 0]
+                self.map.found[found] += 1
+        return ok
+
+    # ---- keyframes
+    def _need_keyframe(self, frame: Frame) -> bool:
+        if self.ref_kf is None:
+            return True
+        if self.frames_since_kf < self.cfg.keyframe_min_frames:
+            return False
+        ref_tracked = self.map.tracked_points(self.ref_kf, 2)
+        idle = self.mapper.idle() or not self.mapper.threaded
+        c1 = self.frames_since_kf >= self.cfg.keyframe_max_frames or idle
+        c2 = self.n_inliers < self.cfg.keyframe_ratio * ref_tracked and self.n_inliers > 15
+        weak = self.n_inliers < 2 * self.cfg.min_tracked
+        return bool((c1 and c2) or weak) and self.mapper.pending() < 2
+
+    def _insert_keyframe(self, frame: Frame) -> None:
+        kf = Keyframe(self.map.new_keyframe_id(), frame.t_ns, frame.T_c_w.copy(), frame.feats,
+                      frame.point_ids.copy())
+        self.mapper.insert(kf)
+        self.ref_kf = kf
+        self.frames_since_kf = 0
+        self._count("keyframes")
+
+    # ---- relocalization
+    def _relocalize(self, frame: Frame) -> bool:
+        smap = self.map
+        with smap.lock:
+            pids = np.flatnonzero(smap.valid[: smap.n])
+            desc = smap.desc[pids].copy()
+            X = smap.pos[pids].copy()
+        if len(pids) < 30 or len(frame.feats) < 30:
+            return False
+        q, t = match_brute_force(frame.feats.desc, desc, ratio=0.8, max_dist=TH_LOW + 14)
+        if len(q) < 15:
+            return False
+        ok, rvec, tvec, inl = cv2.solvePnPRansac(X[t], frame.feats.un[q], self.camera.K, None,
+                                                 iterationsCount=300, reprojectionError=5.0,
+                                                 confidence=0.99, flags=cv2.SOLVEPNP_EPNP)
+        if not ok or inl is None or len(inl) < 12:
+            return False
+        T = np.eye(4)
+        T[:3, :3] = cv2.Rodrigues(rvec)[0]
+        T[:3, 3] = np.asarray(tvec).ravel()
+        frame.T_c_w = T
+        inl = inl.ravel()
+        if not self._pose_from_matches(frame, q[inl], pids[t[inl]], 12):
+            return False
+        # the nearest keyframe becomes the reference
+        centre = inv_se3(frame.T_c_w)[:3, 3]
+        with smap.lock:
+            kfs = smap.good_keyframes()
+        self.ref_kf = min(kfs, key=lambda k: float(np.linalg.norm(k.centre_w - centre)))
+        return True
