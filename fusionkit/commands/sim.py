@@ -17,17 +17,20 @@ def register(sub: Any) -> None:
                        description="Simulate the helmet rig (camera, IMU, INS, mocap, 2D LIDAR, GPS) in a "
                                    "ray-cast room or forest trail; every setting of fusionkit.sim.SimConfig "
                                    "can be given with --set section.key=value.")
-    p.add_argument("--scenario", default="room", help="room (8 x 8 x 3 m mocap room) or trail (forest, GPS)")
+    p.add_argument("--scenario", default=None, help="room (8 x 8 x 3 m mocap room, the default) or trail "
+                   "(forest, GPS)")
     p.add_argument("--pattern", default=None, help="motion pattern: static, linear, rotation, square_cw, "
                    "square_ccw, circle_in, circle_out, erratic, head_turns, jumping, trail "
                    "(default: circle_in in the room, trail outdoors)")
-    p.add_argument("--mode", default="walk", help="walk (gait bob, step impacts) or cart (jolts)")
+    p.add_argument("--mode", default=None, help="walk (gait bob, step impacts; the default) or cart (jolts)")
     p.add_argument("--output", "-o", required=True, help="EuRoC folder, .bag file (rosbag1) or bag folder (rosbag2)")
     p.add_argument("--format", "-f", default="euroc", help="euroc, rosbag1 or rosbag2 (default: euroc)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (same seed, same recording)")
-    p.add_argument("--seconds", type=float, default=30.0, help="length of the recording, s (default 30)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (same seed, same recording; default 0)")
+    p.add_argument("--seconds", type=float, default=None, help="length of the recording, s (default 30)")
     p.add_argument("--set", dest="settings", action="append", default=[], metavar="KEY=VALUE",
                    help="any simulator setting, e.g. imu.rate_hz=400, camera.model=fisheye, lidar.tilt_deg=10")
+    p.add_argument("--config", default=None, help="settings file: a YAML mapping of SimConfig keys, or the "
+                   "simulation.yaml a previous run wrote (its 'config' section); options given here override it")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output")
     p.add_argument("-q", "--quiet", action="store_true", help="no summary")
     p.set_defaults(func=cmd_simulate)
@@ -49,16 +52,35 @@ def parse_settings(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def load_settings_file(path: str) -> dict[str, Any]:
+    """SimConfig settings from a YAML file (a plain mapping, or a simulation.yaml with ``config``)."""
+    from fusionkit.io.calibration import load_yaml_file
+
+    d = load_yaml_file(path)
+    if isinstance(d, dict) and isinstance(d.get("config"), dict):
+        d = d["config"]
+    if not isinstance(d, dict):
+        raise ConfigError(f"{path}: expected a mapping of simulator settings")
+    return d
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from fusionkit.sim import simulate
+    from fusionkit.sim import SimConfig, sim_config, simulate
 
     if args.format not in FORMATS:
         raise ConfigError(f"--format: unknown format {args.format!r}; expected one of {', '.join(FORMATS)}")
-    if args.seed < 0:
+    if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed: expected a seed >= 0, got {args.seed!r}")
-    pattern = args.pattern or ("trail" if args.scenario == "trail" else "circle_in")
+    base = load_settings_file(args.config) if args.config else {}
+    try:
+        config = sim_config(**base)
+    except ConfigError as exc:
+        raise ConfigError(f"{args.config}: {exc}") from None
+    scenario = args.scenario or (config.scenario if args.config else "room")
+    pattern = args.pattern or (config.pattern if args.config else ("trail" if scenario == "trail" else "circle_in"))
+    config = config if args.config else SimConfig()
     start = time.perf_counter()
-    rec = simulate(args.scenario, pattern, args.seconds, args.seed, mode=args.mode,
+    rec = simulate(scenario, pattern, args.seconds, args.seed, mode=args.mode, config=config,
                    **parse_settings(args.settings))
     out = Path(args.output)
     if args.format == "euroc":

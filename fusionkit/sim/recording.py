@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 from fusionkit.core.frames import R_BODY_OPTICAL
 from fusionkit.core.types import CameraFrame, GpsFix, ImuSample, LaserScan, PoseEstimate, Record
 from fusionkit.errors import ConfigError, InputError
-from fusionkit.io.calibration import CameraModel
+from fusionkit.io.calibration import Calibration, CameraModel, ImuNoise
 from fusionkit.sim.camera import Exposure, Renderer, euroc_cam0, fisheye_cam0
 from fusionkit.sim.config import SimConfig, sim_config
 from fusionkit.sim.motion import Motion
@@ -106,6 +106,14 @@ class Recording:
         t = self.t_s(self.truth_t_ns)
         return (self.truth_t_ns, self.motion.position(t), self.motion.rotation(t).as_quat(),
                 self.motion.velocity(t))
+
+    def calibration(self) -> Calibration:
+        """The rig's calibration as the calibration readers give it: cam0, imu0 noise, extrinsics."""
+        m = self.config.imu
+        imu = ImuNoise("imu0", m.gyro_noise_density, m.gyro_random_walk, m.accel_noise_density,
+                       m.accel_random_walk, m.rate_hz, self.extrinsics["imu0"])
+        return Calibration({"cam0": self.camera}, {"imu0": imu},
+                           [("base_link", child, T) for child, T in self.extrinsics.items()])
 
     def streams(self) -> list[str]:
         """Names of the streams this recording has (keys of :data:`STREAMS`)."""

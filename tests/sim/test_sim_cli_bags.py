@@ -76,3 +76,33 @@ def test_bags_read_back_through_the_rosbag_reader(tmp_path: Path, version: int) 
     assert fixes[2].latitude_deg == rec.gps.latitude_deg[2]
     tree = {(p, c): T for p, c, T in reader.frames()}
     assert np.allclose(tree[("base_link", "cam0")], rec.extrinsics["cam0"], atol=1e-9)
+
+
+def test_simulation_yaml_reproduces_the_recording(tmp_path: Path) -> None:
+    first, second = tmp_path / "a", tmp_path / "b"
+    assert main(["simulate", "-q", "-o", str(first), "--seconds", "1", "--pattern", "jumping", "--mode", "cart",
+                 "--seed", "4", "--set", "camera.enabled=false", "--set", "imu.rate_hz=400"]) == 0
+    assert main(["simulate", "-q", "-o", str(second), "--config", str(first / "simulation.yaml")]) == 0
+    for f in ("mav0/imu0/data.csv", "mav0/scan0/data.csv", "truth.tum"):
+        assert (first / f).read_text() == (second / f).read_text()
+    assert len((second / "mav0/imu0/data.csv").read_text().splitlines()) == 1 + 401
+
+
+def test_bad_settings_file_names_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("imu: {rate_hz: -1}\n")
+    assert main(["simulate", "-o", str(tmp_path / "x"), "--config", str(bad)]) == 2
+    assert f"{bad}: simulate: imu.rate_hz: input should be greater than 0" in capsys.readouterr().err
+
+
+def test_recording_calibration_matches_what_the_euroc_reader_reads(tmp_path: Path) -> None:
+    from fusionkit.plugins.euroc.config import EurocConfig
+    from fusionkit.plugins.euroc.reader import EurocReader
+    from fusionkit.sim import write_euroc
+
+    rec = simulate("room", "static", 0.5, 0, **{"camera.width": 188, "camera.height": 120})
+    cal = rec.calibration()
+    read = EurocReader(str(write_euroc(rec, tmp_path / "r")), EurocConfig()).calibration()
+    assert read.imus["imu0"].gyro_noise_density == cal.imus["imu0"].gyro_noise_density
+    assert read.imus["imu0"].accel_random_walk == cal.imus["imu0"].accel_random_walk
+    assert read.cameras["cam0"].fx == cal.cameras["cam0"].fx
