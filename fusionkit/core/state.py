@@ -25,13 +25,12 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from fusionkit.core.frames import exp_so3
-
 __all__ = [
     "Block",
     "BlockKind",
     "State",
     "StateLayout",
+    "exp_so3_fast",
     "imu_state_layout",
     "log_so3_fast",
 ]
@@ -39,6 +38,20 @@ __all__ = [
 F = NDArray[np.float64]
 
 BlockKind = Literal["vector", "so3", "pose"]
+
+
+_EYE3 = np.eye(3)
+
+
+def exp_so3_fast(w: F) -> F:
+    """Rodrigues' formula, numpy only (for hot loops)."""
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    theta2 = x * x + y * y + z * z
+    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    if theta2 < 1e-16:
+        return _EYE3 + K + 0.5 * (K @ K)
+    theta = np.sqrt(theta2)
+    return _EYE3 + (np.sin(theta) / theta) * K + ((1.0 - np.cos(theta)) / theta2) * (K @ K)
 
 
 def log_so3_fast(R: F) -> F:
@@ -93,10 +106,10 @@ class Block:
     def boxplus(self, x: Any, dx: F) -> Any:
         """``x ⊞ dx``."""
         if self.kind == "so3":
-            return x @ exp_so3(dx)
+            return x @ exp_so3_fast(dx)
         if self.kind == "pose":
             p, R = x
-            return (p + dx[:3], R @ exp_so3(dx[3:6]))
+            return (p + dx[:3], R @ exp_so3_fast(dx[3:6]))
         return x + dx
 
     def residual(self, x1: Any, x0: Any) -> F:
@@ -212,9 +225,7 @@ class State:
         out.values = {}
         for b in self.layout:
             sl = self.layout.slice(b.name)
-            seg = d[sl]
-            v = self.values[b.name]
-            out.values[b.name] = b.boxplus(v, seg) if np.any(seg) else b.copy(v)
+            out.values[b.name] = b.boxplus(self.values[b.name], d[sl])
         return out
 
     def residual(self, other: State) -> F:

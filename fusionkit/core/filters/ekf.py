@@ -20,7 +20,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import cho_factor, cho_solve
 
 from fusionkit.core.filters.base import (
     MeasurementModel,
@@ -81,14 +80,16 @@ class ErrorStateEKF:
             S = H @ PHt + R  # S = H P Hᵀ + R
             S = 0.5 * (S + S.T)
             try:
-                cS = cho_factor(S, check_finite=False)
+                Si = np.linalg.inv(S)
             except np.linalg.LinAlgError:
                 return UpdateResult(False, float("inf"), y0)
             if it == 0:
-                d2 = float(y @ cho_solve(cS, y, check_finite=False))
+                d2 = float(y @ Si @ y)
+                if not d2 >= 0.0:  # S not positive definite (or NaN)
+                    return UpdateResult(False, float("inf"), y0)
                 if gate is not None and not d2 <= gate:
                     return UpdateResult(False, d2, y)
-            K = cho_solve(cS, PHt.T, check_finite=False).T  # K = P Hᵀ S⁻¹
+            K = PHt @ Si  # K = P Hᵀ S⁻¹
             xi = x_prior.boxplus(K @ y)
         IKH = self._I - K @ H
         self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form

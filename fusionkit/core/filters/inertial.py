@@ -26,26 +26,19 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fusionkit.core.state import State, StateLayout
+from fusionkit.core.state import State, StateLayout, exp_so3_fast
 
 __all__ = ["ImuInput", "ImuNoise", "ImuProcessModel", "exp_so3_fast", "right_jacobian_so3", "skew"]
+
+_EYE3 = np.eye(3)
 
 F = NDArray[np.float64]
 
 
 def skew(w: F) -> F:
     """``skew(w) @ v == cross(w, v)``."""
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
-def exp_so3_fast(w: F) -> F:
-    """Rodrigues' formula, numpy only."""
-    theta2 = float(w @ w)
-    K = skew(w)
-    if theta2 < 1e-16:
-        return np.eye(3) + K + 0.5 * (K @ K)
-    theta = np.sqrt(theta2)
-    return np.eye(3) + (np.sin(theta) / theta) * K + ((1.0 - np.cos(theta)) / theta2) * (K @ K)
+    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def right_jacobian_so3(w: F) -> F:
@@ -96,6 +89,8 @@ class ImuProcessModel:
         self._I = np.eye(n)
         self._scale = layout.slice("scale") if "scale" in layout else None
         self._maps = [layout.slice(b.name) for b in layout if b.kind == "pose"]
+        self._q_dt = -1.0
+        self._q = np.zeros((n, n))
 
     def propagate(self, x: State, u: ImuInput, dt: float) -> State:
         vals = x.values
@@ -103,7 +98,9 @@ class ImuProcessModel:
         f = u.accel_m_s2 - vals["ba"]
         R = vals["R"]
         a = R @ f + self.g
-        out = x.copy()
+        out = State.__new__(State)  # shallow: block values are never changed in place
+        out.layout = x.layout
+        out.values = dict(vals)
         out.values["R"] = R @ exp_so3_fast(w * dt)
         out.values["p"] = vals["p"] + vals["v"] * dt + 0.5 * dt * dt * a
         out.values["v"] = vals["v"] + a * dt
@@ -117,7 +114,7 @@ class ImuProcessModel:
         Fm = self._I.copy()
         ip, iv, ith, iba, ibg = self._ip, self._iv, self._ith, self._iba, self._ibg
         Rf = R @ skew(f)
-        Fm[ip:ip + 3, iv:iv + 3] = np.eye(3) * dt
+        Fm[ip:ip + 3, iv:iv + 3] = _EYE3 * dt
         Fm[ip:ip + 3, ith:ith + 3] = -0.5 * dt * dt * Rf
         Fm[ip:ip + 3, iba:iba + 3] = -0.5 * dt * dt * R
         Fm[iv:iv + 3, ith:ith + 3] = -dt * Rf
@@ -128,17 +125,23 @@ class ImuProcessModel:
         return Fm
 
     def noise(self, x: State, u: ImuInput, dt: float) -> F:
+        if dt == self._q_dt:
+            return self._q
+        self._q = self._noise(dt)
+        self._q_dt = dt
+        return self._q
+
+    def _noise(self, dt: float) -> F:
         nz = self.noise_params
         Q = np.zeros((self._n, self._n))
         qa = nz.accel_noise_density**2
-        ip, iv, ith, iba, ibg = self._ip, self._iv, self._ith, self._iba, self._ibg
-        for k in range(3):
-            Q[ip + k, ip + k] = qa * dt**3 / 3.0
-            Q[ip + k, iv + k] = Q[iv + k, ip + k] = qa * dt**2 / 2.0
-            Q[iv + k, iv + k] = qa * dt
-            Q[ith + k, ith + k] = nz.gyro_noise_density**2 * dt
-            Q[iba + k, iba + k] = nz.accel_random_walk**2 * dt
-            Q[ibg + k, ibg + k] = nz.gyro_random_walk**2 * dt
+        ip, iv, ith, iba, ibg = (np.arange(3) + i for i in (self._ip, self._iv, self._ith, self._iba, self._ibg))
+        Q[ip, ip] = qa * dt**3 / 3.0
+        Q[ip, iv] = Q[iv, ip] = qa * dt**2 / 2.0
+        Q[iv, iv] = qa * dt
+        Q[ith, ith] = nz.gyro_noise_density**2 * dt
+        Q[iba, iba] = nz.accel_random_walk**2 * dt
+        Q[ibg, ibg] = nz.gyro_random_walk**2 * dt
         if self._scale is not None and nz.scale_random_walk > 0:
             Q[self._scale, self._scale] = nz.scale_random_walk**2 * dt
         if nz.map_random_walk > 0:
