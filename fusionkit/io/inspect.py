@@ -8,6 +8,7 @@ the image size; then the calibration the reader found (cameras, IMU noise, extri
 from __future__ import annotations
 
 import contextlib
+import heapq
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -45,21 +46,38 @@ def inspect_recording(source: str, reader: str = "auto", params: Mapping[str, An
     rec = open_reader(source, cfg, registry)
     try:
         out: dict[str, Any] = {"source": source, "reader": type(rec).reader_name, "streams": {}}
-        for name, info in rec.streams().items():
-            times: list[int] = []
-            frame_id: str | None = info.frame_id
-            size: list[int] | None = None
-            for r in rec.iter_stream(name):
-                times.append(r.t_ns)
-                if frame_id is None:
-                    frame_id = getattr(r, "frame_id", None)
-                if size is None and isinstance(r, CameraFrame):
-                    size = [int(r.image.shape[1]), int(r.image.shape[0])] + (
-                        [int(r.image.shape[2])] if r.image.ndim == 3 else [])
-            entry = {"type": info.type_name, "truth": info.is_truth, "frame_id": frame_id,
-                     "description": info.description, **summarize_times(np.asarray(times, dtype=np.int64)).as_dict()}
-            if size is not None:
-                entry["image_size"] = size
+        infos = dict(rec.streams())
+        times: dict[str, list[int]] = {n: [] for n in infos}
+        frame_ids: dict[str, str | None] = {n: i.frame_id for n, i in infos.items()}
+        sizes: dict[str, list[int]] = {}
+        # every stream is opened at once and read in time order (as the scheduler does), so a bag is read
+        # in one pass and no stream's records pile up while another is read
+        its = {n: iter(rec.iter_stream(n)) for n in infos}
+        heap: list[tuple[int, int, str, Any]] = []
+        order = {n: k for k, n in enumerate(infos)}
+
+        def advance(name: str) -> None:
+            r = next(its[name], None)
+            if r is not None:
+                heapq.heappush(heap, (r.t_ns, order[name], name, r))
+
+        for name in infos:
+            advance(name)
+        while heap:
+            _, _, name, r = heapq.heappop(heap)
+            times[name].append(r.t_ns)
+            if frame_ids[name] is None:
+                frame_ids[name] = getattr(r, "frame_id", None)
+            if name not in sizes and isinstance(r, CameraFrame):
+                sizes[name] = [int(r.image.shape[1]), int(r.image.shape[0])] + (
+                    [int(r.image.shape[2])] if r.image.ndim == 3 else [])
+            advance(name)
+        for name, info in infos.items():
+            entry = {"type": info.type_name, "truth": info.is_truth, "frame_id": frame_ids[name],
+                     "description": info.description,
+                     **summarize_times(np.asarray(times[name], dtype=np.int64)).as_dict()}
+            if name in sizes:
+                entry["image_size"] = sizes[name]
             out["streams"][name] = entry
         span = [s for s in out["streams"].values() if s["count"]]
         if span:
