@@ -25,6 +25,7 @@ nodes:
     params:
       resolution_m: 0.05               # finest cell, metres; levels double it (0.05, 0.1, 0.2)
       levels: 3                        # map levels, coarse to fine for Gauss-Newton
+      coarse_stride: 1                 # every point on every level (180-beam scans are few already)
       map_update_distance_m: 0.1       # add a scan to the map after moving this far, metres
       map_update_angle_rad: 0.1        # ... or turning this much, radians
       max_range_m: 30.0                # beams longer than this are ignored, metres

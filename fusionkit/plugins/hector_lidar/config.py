@@ -19,9 +19,9 @@ class HectorConfig(StrictModel):
                               "is added per update)")
     p_free: float = Field(0.4, gt=0, lt=0.5, description="Probability a cell a beam passed is occupied")
     logodds_clamp: float = Field(8.0, gt=0, description="Log-odds stay within +- this (keeps the map adaptable)")
-    map_update_distance_m: float = Field(0.1, ge=0, description="Update the map when the pose moved this far "
+    map_update_distance_m: float = Field(0.4, ge=0, description="Update the map when the pose moved this far "
                                          "since the last update, metres")
-    map_update_angle_rad: float = Field(0.1, ge=0, description="... or turned this much, radians")
+    map_update_angle_rad: float = Field(0.9, ge=0, description="... or turned this much, radians")
     # -- scan preprocessing ----------------------------------------------------------------------------
     min_range_m: float = Field(0.1, ge=0, description="Beams shorter than this are ignored, metres")
     max_range_m: float = Field(30.0, gt=0, description="Beams longer than this are ignored, metres")
@@ -36,7 +36,7 @@ class HectorConfig(StrictModel):
     likelihood_sigma_cells: float = Field(1.5, gt=0, description="Width of the likelihood field, cells of each "
                                           "level")
     gn_iterations: int = Field(6, ge=1, le=50, description="Gauss-Newton iterations per map level")
-    coarse_stride: int = Field(1, ge=1, le=4, description="Level l uses every coarse_stride**l-th point")
+    coarse_stride: int = Field(2, ge=1, le=4, description="Level l uses every coarse_stride**l-th point")
     search: Literal["always", "on_poor_match", "never"] = Field(
         "on_poor_match", description="Correlative search seeding Gauss-Newton: always; only when Gauss-Newton "
                                      "from the prediction matches worse than poor_match_score; never")

@@ -73,6 +73,7 @@ class GridLevel:
         self.grow_cells = max(int(np.ceil(grow_m / self.res)), 4)
         self._prob: NDArray[np.float32] | None = None
         self._field: NDArray[np.float32] | None = None
+        self._hit_flag = np.zeros(0, bool)
         self.field_sigma_cells = 0.0  # > 0: match on a likelihood field of this width instead
         self.updates = 0
 
@@ -133,24 +134,26 @@ class GridLevel:
         e = (end_xy - self.origin) / self.res
         d = e - o
         steps = np.maximum(np.ceil(np.abs(d).max(axis=1)).astype(np.intp), 1)
-        beam = np.repeat(np.arange(len(e)), steps)
         starts = np.cumsum(steps) - steps
-        k = np.arange(int(steps.sum())) - np.repeat(starts, steps)
-        frac = k / steps[beam]
-        px = o[0] + d[beam, 0] * frac
-        py = o[1] + d[beam, 1] * frac
-        free_idx = np.floor(py).astype(np.intp) * nx + np.floor(px).astype(np.intp)
+        # sample j of a ray with n steps sits at o + d * j / n, j = 0..n-1 (float32: cells < 2^24)
+        k = np.arange(int(steps.sum()), dtype=np.float32) - np.repeat(starts.astype(np.float32), steps)
+        step_d = (d / steps[:, None]).astype(np.float32)
+        px = np.float32(o[0]) + np.repeat(step_d[:, 0], steps) * k
+        py = np.float32(o[1]) + np.repeat(step_d[:, 1], steps) * k
+        free_idx = py.astype(np.intp) * nx + px.astype(np.intp)  # coordinates are >= 0: truncation floors
         occ_cells = np.floor(e[hit]).astype(np.intp)
         occ_idx = occ_cells[:, 1] * nx + occ_cells[:, 0]
         flat = self.logodds.reshape(-1)
-        # each cell once per update, a hit winning over a pass (marks, not sorting: cheaper for long rays)
-        mark = np.zeros(flat.shape, np.int8)
-        mark[free_idx] = 1
-        mark[occ_idx] = 2
-        free = np.flatnonzero(mark == 1)
-        occ = np.flatnonzero(mark == 2)
+        # Each cell changes once per update, a hit winning over a pass.  ``flat[i] = f(flat[i])`` with
+        # repeated indices writes the same value for every repeat, so no sorting is needed; the hit
+        # cells are masked out of the passed ones with a persistent flag array.
+        if self._hit_flag.shape != flat.shape:
+            self._hit_flag = np.zeros(flat.shape, bool)
+        self._hit_flag[occ_idx] = True
+        free = free_idx[~self._hit_flag[free_idx]]
+        self._hit_flag[occ_idx] = False
         flat[free] = np.maximum(flat[free] + self.l_free, -self.l_clamp)
-        flat[occ] = np.minimum(flat[occ] + self.l_occ, self.l_clamp)
+        flat[occ_idx] = np.minimum(flat[occ_idx] + self.l_occ, self.l_clamp)
         self._prob = None
         self._field = None
         self.updates += 1

@@ -69,7 +69,8 @@ def gauss_newton_level(level: GridLevel, xi0: FloatArray, pts: FloatArray, itera
         r, J, M = _gn_terms(level, xi, pts)
         H = J.T @ J
         g = J.T @ r
-        if not np.isfinite(H).all() or np.trace(H) < 1e-9 or np.linalg.cond(H) > 1e12:
+        tr = float(np.trace(H))
+        if not np.isfinite(tr) or tr < 1e-9 or abs(float(np.linalg.det(H))) < 1e-12 * tr**3:
             break  # no gradient (points off the map) or a degenerate direction
         try:
             dxi = np.linalg.solve(H, g)  # r = 1 - M, dr/dxi = -J: H dxi = J^T r
@@ -80,7 +81,7 @@ def gauss_newton_level(level: GridLevel, xi0: FloatArray, pts: FloatArray, itera
             dxi *= max_step_m / norm
         xi += dxi
         done = it + 1
-        if abs(dxi[0]) < 1e-4 and abs(dxi[1]) < 1e-4 and abs(dxi[2]) < 1e-5:
+        if abs(dxi[0]) < 2e-4 and abs(dxi[1]) < 2e-4 and abs(dxi[2]) < 2e-4:
             break
     return xi, H, M, done
 
@@ -150,8 +151,8 @@ def correlative_search(hits: NDArray[np.float32], level: GridLevel, xi0: FloatAr
     :param step_rad: rotation step; translations step one cell of ``level``.
     :param motion_penalty: score subtracted per metre and per radian of distance from ``xi0`` (ties in
         corridors go to the pose nearest the prediction).
-    :param alternatives: also return up to this many next-best poses at rotations at least 5 degrees
-        from the ones already taken (seeds for Gauss-Newton to choose from).
+    :param alternatives: also return up to this many next-best poses, each at least 5 degrees or
+        0.3 m from the ones already taken (seeds for Gauss-Newton to choose from).
     """
     ny, nx = hits.shape
     W = max(int(np.ceil(window_m / level.res)), 0)
@@ -165,8 +166,7 @@ def correlative_search(hits: NDArray[np.float32], level: GridLevel, xi0: FloatAr
     n = len(pts)
     grid_off = (offs[:, None] * pnx + offs[None, :]).reshape(-1)  # row (dy) major, column dx
     dist = np.hypot(offs[:, None], offs[None, :]).reshape(-1) * level.res
-    best_per_rot = np.full(len(dths), -np.inf)
-    arg_per_rot = np.zeros(len(dths), np.intp)
+    all_scores = np.full((len(dths), len(grid_off)), -np.inf)
     for i, dth in enumerate(dths):
         w = transform_points(np.array([xi0[0], xi0[1], xi0[2] + dth]), pts)
         u, v = level.to_cell(w)
@@ -179,24 +179,25 @@ def correlative_search(hits: NDArray[np.float32], level: GridLevel, xi0: FloatAr
         scores = flat[base[:, None] + grid_off[None, :]].sum(axis=0) / n
         if motion_penalty > 0:
             scores = scores - motion_penalty * (dist + abs(dth))
-        k = int(np.argmax(scores))
-        best_per_rot[i] = scores[k]
-        arg_per_rot[i] = k
-    if not np.isfinite(best_per_rot).any():
+        all_scores[i] = scores
+    if not np.isfinite(all_scores).any():
         return SearchResult(np.asarray(xi0, dtype=np.float64).copy(), 0.0, 0)
-    # the best rotation, then the best of those that are local maxima over rotation far from it
-    order = np.argsort(-best_per_rot)
+    # greedy non-maximum suppression in (rotation, translation): distinct seeds, best first
+    sep_rot = max(int(np.ceil(np.deg2rad(5.0) / step_rad)), 1)
+    sep_cells = max(int(np.ceil(0.3 / level.res)), 1)
+    dy_of = np.repeat(offs, len(offs))
+    dx_of = np.tile(offs, len(offs))
+    work = all_scores.copy()
     poses: list[FloatArray] = []
-    picked: list[int] = []
-    min_sep = max(int(np.ceil(np.deg2rad(5.0) / step_rad)), 1)
-    for i in order:
-        if not np.isfinite(best_per_rot[i]) or len(picked) >= max(alternatives, 0) + 1:
+    best_score = float(np.max(all_scores))
+    for _ in range(max(alternatives, 0) + 1):
+        flat_k = int(np.argmax(work))
+        i, k = divmod(flat_k, work.shape[1])
+        if not np.isfinite(work[i, k]):
             break
-        if any(abs(int(i) - j) < min_sep for j in picked):
-            continue
-        picked.append(int(i))
-        k = arg_per_rot[i]
-        dy, dx = offs[k // len(offs)], offs[k % len(offs)]
+        dy, dx = int(dy_of[k]), int(dx_of[k])
         # the search snapped points to cell centres: the translation offset is exact in cells
         poses.append(np.array([xi0[0] + dx * level.res, xi0[1] + dy * level.res, xi0[2] + dths[i]]))
-    return SearchResult(poses[0], float(best_per_rot[picked[0]]), len(dths) * len(offs) ** 2, tuple(poses[1:]))
+        near = (np.abs(dy_of - dy) <= sep_cells) & (np.abs(dx_of - dx) <= sep_cells)
+        work[max(i - sep_rot, 0):i + sep_rot + 1, near] = -np.inf
+    return SearchResult(poses[0], best_score, len(dths) * len(offs) ** 2, tuple(poses[1:]))
