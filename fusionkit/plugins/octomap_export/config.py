@@ -41,8 +41,12 @@ class OctoMapExportConfig(StrictModel):
                                                         "'ply', 'pcd'")
     datum: DatumConfig | None = Field(None, description="The map frame's anchor on the earth, written as "
                                                         "<map_name>.bt.datum.json (null: from GPS when enabled)")
-    datum_from_gps: bool = Field(True, description="Without `datum`, anchor the map at the first GPS fix "
-                                                   "(its position less the pose's offset, x axis east)")
+    datum_from_gps: bool = Field(True, description="Without `datum`, anchor the map with GPS: when the transform "
+                                                   "tree links `enu_frame` to `world_frame` (the gps source "
+                                                   "publishes it), through that transform from the first good "
+                                                   "fix (the gps source's datum); otherwise at the first fix less "
+                                                   "the pose's offset, taking the world's axes as east-north-up")
+    enu_frame: FrameId = Field("enu", description="The gps source's local east-north-up frame")
 
     @model_validator(mode="after")
     def _check(self) -> OctoMapExportConfig:

@@ -7,6 +7,7 @@ from collections import deque
 from typing import ClassVar
 
 import numpy as np
+import pymap3d
 from scipy.spatial.transform import Rotation, Slerp
 
 from fusionkit.core.frames import se3
@@ -18,8 +19,6 @@ from fusionkit.maps.datum import EnuDatum, write_datum
 from fusionkit.maps.octomap_io import OccupancyParams, occupied_centers, write_octree
 from fusionkit.maps.pointcloud import write_point_cloud
 from fusionkit.plugins.octomap_export.config import OctoMapExportConfig
-
-_EARTH_R_M = 6378137.0
 
 
 class OctoMapExport:
@@ -47,6 +46,7 @@ class OctoMapExport:
         if config.datum is not None:
             d = config.datum
             self._datum = EnuDatum(d.latitude_deg, d.longitude_deg, d.altitude_m, d.heading_deg, config.world_frame)
+        self._first_fix: GpsFix | None = None
         self._warned: set[str] = set()
         self.written: list[str] = []
 
@@ -114,16 +114,34 @@ class OctoMapExport:
         self.ctx.count("rays_inserted", n)
 
     def _gps(self, fix: GpsFix) -> None:
-        if self._datum is not None or not self.c.datum_from_gps or fix.status < 0:
+        if self.c.datum is not None or not self.c.datum_from_gps or fix.status < 0:
+            return
+        if self._first_fix is None:
+            self._first_fix = fix
+        if self._datum is not None:
             return
         p = self._prev.p_m if self._prev is not None and abs(self._prev.t_ns - fix.t_ns) < 5e8 else None
         if p is None:
             self.ctx.count("gps_without_pose")
             return
-        # the origin is the fix less the wearer's offset from it, on a local sphere (fine within km)
-        lat = fix.latitude_deg - math.degrees(p[1] / _EARTH_R_M)
-        lon = fix.longitude_deg - math.degrees(p[0] / (_EARTH_R_M * math.cos(math.radians(fix.latitude_deg))))
-        self._datum = EnuDatum(lat, lon, fix.altitude_m - float(p[2]), 90.0, self.c.world_frame)
+        # the origin is the fix less the wearer's offset from it (world axes taken as east-north-up)
+        lat, lon, alt = pymap3d.enu2geodetic(-p[0], -p[1], -p[2], fix.latitude_deg, fix.longitude_deg,
+                                             fix.altitude_m)
+        self._datum = EnuDatum(float(lat), float(lon), float(alt), 90.0, self.c.world_frame)
+
+    def _datum_from_tree(self) -> EnuDatum | None:
+        """The map frame on the earth through the gps source's ``T_enu_world`` and its datum (first fix)."""
+        fix = self._first_fix
+        if fix is None or not self.ctx.tree.has_frame(self.c.enu_frame):
+            return None
+        try:
+            T = self.ctx.tree.lookup(self.c.enu_frame, self.c.world_frame)
+        except GraphError:
+            return None
+        lat, lon, alt = pymap3d.enu2geodetic(T[0, 3], T[1, 3], T[2, 3], fix.latitude_deg, fix.longitude_deg,
+                                             fix.altitude_m)
+        heading = math.degrees(math.atan2(T[0, 0], T[1, 0]))  # the map's x axis, clockwise from north
+        return EnuDatum(float(lat), float(lon), float(alt), heading % 360.0, self.c.world_frame)
 
     def close(self) -> None:
         if self._pending and self._prev is not None:
@@ -133,6 +151,8 @@ class OctoMapExport:
         if out is None:
             self.ctx.log.info("%s: in-memory run, no map files written", self.ctx.name)
             return
+        if self.c.datum is None and self.c.datum_from_gps:
+            self._datum = self._datum_from_tree() or self._datum
         tree = self.builder.tree()
         base = out / self.c.map_name
         if self.c.write_bt:

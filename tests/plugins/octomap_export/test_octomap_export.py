@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pymap3d
 import pytest
 from scipy.spatial.transform import Rotation
 
@@ -97,11 +98,25 @@ def test_datum_from_gps(tmp_path: Path) -> None:
     feed(node, with_gps=True)
     node.close()
     datum = read_datum(tmp_path / "map.bt")
-    assert datum is not None
+    assert datum is not None and datum.heading_deg == 90.0
     assert json.loads((tmp_path / "map.bt.datum.json").read_text())["format"] == "fusionkit-enu-datum/1"
-    p5 = walk()[5][1]  # the fix was taken at pose 5: the origin is that far south-west of it
-    assert (42.0 - datum.latitude_deg) * np.pi / 180 * 6378137.0 == pytest.approx(p5[1], abs=1e-3)
-    assert datum.altitude_m == pytest.approx(30.0)
+    # the fix was taken at pose 5: seen from the map's origin, it lies where that pose is
+    e, n, u = pymap3d.geodetic2enu(42.0, -71.0, 30.0, datum.latitude_deg, datum.longitude_deg, datum.altitude_m)
+    assert [e, n, u] == pytest.approx(walk()[5][1], abs=1e-6)
+
+
+def test_datum_through_the_gps_sources_enu_frame(tmp_path: Path) -> None:
+    node, ctx = make(tmp_path, resolution_m=0.2, max_range_m=6.0)
+    yaw = np.radians(30.0)  # the map's x axis points 30 deg north of east
+    ctx.tree.set_static("enu", "world", se3(Rotation.from_euler("z", yaw).as_matrix(), [100.0, 50.0, 2.0]))
+    feed(node, with_gps=True)
+    node.close()
+    datum = read_datum(tmp_path / "map.bt")
+    assert datum is not None
+    assert datum.heading_deg == pytest.approx(60.0)
+    e, n, u = pymap3d.geodetic2enu(datum.latitude_deg, datum.longitude_deg, datum.altitude_m, 42.0, -71.0, 30.0)
+    assert [e, n, u] == pytest.approx([100.0, 50.0, 2.0], abs=1e-6)  # the map origin, from the gps datum
+    assert datum.R_enu_map() == pytest.approx(Rotation.from_euler("z", yaw).as_matrix())
 
 
 def test_unknown_laser_frame_and_in_memory_run(tmp_path: Path) -> None:
