@@ -47,6 +47,9 @@ class OctoMapExportConfig(StrictModel):
                                                    "fix (the gps source's datum); otherwise at the first fix less "
                                                    "the pose's offset, taking the world's axes as east-north-up")
     enu_frame: FrameId = Field("enu", description="The gps source's local east-north-up frame")
+    enu_datum: DatumConfig | None = Field(None, description="The origin of `enu_frame` when the gps source was "
+                                                            "given its datum (heading unused); null: its first "
+                                                            "good fix, as the gps source takes it")
 
     @model_validator(mode="after")
     def _check(self) -> OctoMapExportConfig:

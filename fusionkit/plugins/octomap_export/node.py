@@ -132,14 +132,16 @@ class OctoMapExport:
     def _datum_from_tree(self) -> EnuDatum | None:
         """The map frame on the earth through the gps source's ``T_enu_world`` and its datum (first fix)."""
         fix = self._first_fix
-        if fix is None or not self.ctx.tree.has_frame(self.c.enu_frame):
+        ed = self.c.enu_datum
+        origin = (ed.latitude_deg, ed.longitude_deg, ed.altitude_m) if ed is not None else (
+            (fix.latitude_deg, fix.longitude_deg, fix.altitude_m) if fix is not None else None)
+        if origin is None or not self.ctx.tree.has_frame(self.c.enu_frame):
             return None
         try:
             T = self.ctx.tree.lookup(self.c.enu_frame, self.c.world_frame)
         except GraphError:
             return None
-        lat, lon, alt = pymap3d.enu2geodetic(T[0, 3], T[1, 3], T[2, 3], fix.latitude_deg, fix.longitude_deg,
-                                             fix.altitude_m)
+        lat, lon, alt = pymap3d.enu2geodetic(T[0, 3], T[1, 3], T[2, 3], *origin)
         heading = math.degrees(math.atan2(T[0, 0], T[1, 0]))  # the map's x axis, clockwise from north
         return EnuDatum(float(lat), float(lon), float(alt), heading % 360.0, self.c.world_frame)
 

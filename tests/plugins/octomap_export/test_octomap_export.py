@@ -117,6 +117,13 @@ def test_datum_through_the_gps_sources_enu_frame(tmp_path: Path) -> None:
     e, n, u = pymap3d.geodetic2enu(datum.latitude_deg, datum.longitude_deg, datum.altitude_m, 42.0, -71.0, 30.0)
     assert [e, n, u] == pytest.approx([100.0, 50.0, 2.0], abs=1e-6)  # the map origin, from the gps datum
     assert datum.R_enu_map() == pytest.approx(Rotation.from_euler("z", yaw).as_matrix())
+    # a datum given to the gps source explicitly is given here too, and wins over the first fix
+    node, ctx = make(tmp_path, resolution_m=0.2, enu_datum={"latitude_deg": 42.001, "longitude_deg": -71.0})
+    ctx.tree.set_static("enu", "world", se3(np.eye(3), [0.0, 0.0, 0.0]))
+    feed(node, with_gps=True)
+    node.close()
+    again = read_datum(tmp_path / "map.bt")
+    assert again is not None and (again.latitude_deg, again.altitude_m) == pytest.approx((42.001, 0.0))
 
 
 def test_unknown_laser_frame_and_in_memory_run(tmp_path: Path) -> None:
