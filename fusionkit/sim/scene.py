@@ -282,12 +282,13 @@ class TrailScene:
         h = np.zeros_like(x)
         gx = np.zeros_like(x)
         gy = np.zeros_like(x)
+        dt = x.dtype.type  # keep float32 rays in float32 (numpy float64 scalars would promote them)
         for (kx, ky), ph, a in zip(self._k, self._ph, self._amp, strict=True):
-            arg = kx * x + ky * y + ph
-            h += a * np.sin(arg)
-            c = a * np.cos(arg)
-            gx += kx * c
-            gy += ky * c
+            arg = dt(kx) * x + dt(ky) * y + dt(ph)
+            h += dt(a) * np.sin(arg)
+            c = dt(a) * np.cos(arg)
+            gx += dt(kx) * c
+            gy += dt(ky) * c
         return h, gx, gy
 
     def intersect(self, origin: NDArray[np.float64], D: F32, max_range_m: float | None = None) -> Hit:
@@ -299,18 +300,21 @@ class TrailScene:
         t = np.full(n, np.inf)
         surface = np.full(n, SKY, np.int32)
         # ground: f(t) = o_z + t d_z - h(o_xy + t d_xy) = 0, Newton from the flat-plane hit
-        down = Dd[:, 2] < -1e-3
-        idx = np.nonzero(down)[0]
+        # (float32: millimetres at 60 m; rays whose flat-ground hit is far beyond reach are sky)
+        h0 = float(self.height(np.array([o[0]]), np.array([o[1]]))[0])
+        dz_max = -(o[2] - h0 + 2 * float(np.sum(self._amp))) / (1.5 * reach)
+        idx = np.flatnonzero(Dd[:, 2] < min(-1e-3, dz_max))
         if len(idx):
-            d = Dd[idx]
-            tg = (self.height(np.array([o[0]]), np.array([o[1]]))[0] - o[2]) / d[:, 2]
-            for _ in range(4):
-                x = o[0] + tg * d[:, 0]
-                y = o[1] + tg * d[:, 1]
+            d = D[idx].astype(np.float32)
+            o32 = o.astype(np.float32)
+            tg = np.float32(h0 - o[2]) / d[:, 2]
+            for _ in range(3):
+                x = o32[0] + tg * d[:, 0]
+                y = o32[1] + tg * d[:, 1]
                 h, gx, gy = self.height_grad(x, y)
-                f = o[2] + tg * d[:, 2] - h
+                f = o32[2] + tg * d[:, 2] - h
                 df = d[:, 2] - gx * d[:, 0] - gy * d[:, 1]
-                tg = tg - f / np.minimum(df, -1e-3)
+                tg = tg - f / np.minimum(df, np.float32(-1e-3))
             ok = (tg > 0) & (tg < reach)
             t[idx[ok]] = tg[ok]
             surface[idx[ok]] = 0
