@@ -131,3 +131,16 @@ class FusionConfig(StrictModel):
                 raise ValueError("init.mode 'gps_track' needs init.gps_source naming a gps or position source, "
                                  f"got {g!r}")
         return self
+
+
+class TruthScaledPoseConfig(StrictModel):
+    """Settings of ``truth_scaled_pose``: turn truth poses into a stand-in for a monocular tracker."""
+
+    scale: float = Field(0.37, gt=0, description="Visual units per metre: positions are multiplied by it "
+                                                 "(the 2016 study's experiment; EuRoC V1_01 test: 0.37)")
+    position_noise: float = Field(0.01, ge=0, description="White noise added to the scaled positions, one "
+                                                          "sigma, visual units")
+    rotation_noise_rad: float = Field(0.01, ge=0, description="White rotation noise, one sigma per axis, rad")
+    every: int = Field(1, ge=1, description="Keep one truth pose in this many (truth at 200 Hz -> 20 Hz: 10)")
+    seed: int = Field(0, description="Seed of the noise generator (runs are repeatable)")
+    map_frame: str = Field("vmap_truth", description="frame_id of the output poses: the stand-in tracker's map")
