@@ -24,9 +24,11 @@ nodes:
       init_static_samples: 800         # 4 s at 200 Hz averaged at the start to calibrate the biases
                                        # (the MAV's idling rotors shake the IMU; 100 samples are too few)
       init_timeout_s: 5.0              # calibrate anyway after this long without a still window, s
-      still_accel_std_m_s2: 0.4        # stationarity: accel-norm std below this over the window, m/s^2
-                                       # (rotor vibration on the ground reaches ~0.3)
-      still_gyro_rad_s: 0.05           # stationarity: mean bias-corrected rate below this, rad/s
+      still_accel_std_m_s2: 0.4        # stationarity: world-frame acceleration std over the window below
+                                       # this, m/s^2 (rotor vibration on the ground reaches ~0.3)
+      still_gyro_rad_s: 0.05           # stationarity: mean bias-corrected rate below this, rad/s (a MAV
+                                       # never turns in place while still; a walker's default is 1.5)
+      rebias_gyro_rad_s: 0.05          # re-estimate biases only on still windows slower than this, rad/s
       still_window: 40                 # samples in the stationarity window (0.2 s); also the look-ahead
       zupt: true                       # zero velocity while still
       rebias_while_still: true         # re-estimate gyro bias and accel bias along gravity while still

@@ -20,18 +20,24 @@ class DeadReckoningConfig(StrictModel):
                                                          "within this time, s, calibrate on the last window "
                                                          "anyway (warned, counted as init_not_static)")
     gravity_m_s2: float = Field(9.81, gt=0, description="Local gravity magnitude, m/s^2")
-    tilt_time_constant_s: float = Field(60.0, gt=0, description="Complementary filter: time constant of the "
-                                                               "roll/pitch correction towards the accelerometer's "
-                                                               "gravity direction while moving, s")
+    tilt_time_constant_s: float | None = Field(
+        None, gt=0, description="Complementary filter: time constant of the roll/pitch correction towards the "
+                                "accelerometer's gravity direction while moving, s; None: gyro only while "
+                                "moving (right for a walker's short horizons: turns bias the accelerometer; "
+                                "a MAV's accelerations average out, 10 s suits EuRoC)")
     still_tilt_time_constant_s: float = Field(0.5, gt=0, description="The same time constant while still, s")
     tilt_accel_gate_m_s2: float = Field(1.0, gt=0, description="Skip the tilt correction of a batch whose mean "
                                                                "specific-force norm differs from gravity by more, "
                                                                "m/s^2")
     zupt: bool = Field(True, description="Zero-velocity updates while the stationarity detector says still")
-    still_window: int = Field(40, ge=2, description="Samples in the stationarity detector's window")
-    still_accel_std_m_s2: float = Field(0.08, gt=0, description="Still if the window's accel-norm std is below, "
-                                                                "m/s^2")
-    still_gyro_rad_s: float = Field(1.0, gt=0, description="Still (zero velocity) if the window's mean "
+    still_window: int = Field(60, ge=2, description="Samples in the stationarity detector's window; also "
+                                                             "its look-ahead (latency)")
+    still_accel_std_m_s2: float = Field(0.05, gt=0, description="Still if the window's world-frame acceleration "
+                                                                "std (RMS over the axes) is below, "
+                                                                "m/s^2 (keep it above the white noise, "
+                                                                "density * sqrt(rate): 0.03 for an ADIS16448 "
+                                                                "at 200 Hz)")
+    still_gyro_rad_s: float = Field(1.5, gt=0, description="Still (zero velocity) if the window's mean "
                                                            "bias-corrected gyro norm is also below, rad/s: a "
                                                            "head turning in place does not move")
     rebias_gyro_rad_s: float = Field(0.05, gt=0, description="Biases are re-estimated (and the start is "
@@ -40,6 +46,9 @@ class DeadReckoningConfig(StrictModel):
     zupt_sigma_m_s: float = Field(0.01, gt=0, description="Standard deviation of a zero-velocity update, m/s")
     rebias_while_still: bool = Field(True, description="Re-estimate the gyro bias and the accelerometer bias "
                                                        "along gravity whenever still")
+    rebias_margin: int = Field(100, ge=0, description="Samples a still window must stay still after a sample "
+                                                      "for that sample to re-estimate the biases (the gentle "
+                                                      "start of a motion is left out)")
     bias_time_constant_s: float = Field(3.0, gt=0, description="Time constant of that re-estimation, s of "
                                                                "stillness")
     gyro_noise_density: float = Field(1.7e-4, ge=0, description="Gyro white noise, rad/s/sqrt(Hz)")

@@ -12,8 +12,10 @@ with ``w`` the bias-corrected rate and ``f`` the bias-corrected specific force:
 
 The attitude is a complementary filter run once per batch: the batch's mean specific force, turned
 into the world, should point straight up; the small horizontal-axis rotation that makes it do so is
-applied with gain ``batch_time / time_constant`` (faster while still).  That corrects roll and pitch
-and leaves yaw to the gyro.  While still, the gyro bias and the accelerometer bias along gravity are
+applied with gain ``batch_time / time_constant`` while still, and in motion only if a motion time
+constant is given (by default the attitude is the gyro's alone in motion: a walker's turns and
+turnarounds bias the accelerometer's gravity direction, see the tests).  That corrects roll and
+pitch and leaves yaw to the gyro.  While still, the gyro bias and the accelerometer bias along gravity are
 re-estimated from the same samples.
 
 Everything inside a batch is vectorised (cumulative sums, a prefix-product of quaternions), so the
@@ -43,14 +45,15 @@ class DrParams:
     """The numbers the integrator needs (a plain copy of the node's config, in SI units)."""
 
     gravity_m_s2: float = 9.81
-    tilt_time_constant_s: float = 60.0
+    tilt_time_constant_s: float | None = None
     still_tilt_time_constant_s: float = 0.5
     tilt_accel_gate_m_s2: float = 1.0
     zupt: bool = True
-    still_window: int = 40
-    still_accel_std_m_s2: float = 0.08
-    still_gyro_rad_s: float = 1.0
+    still_window: int = 60
+    still_accel_std_m_s2: float = 0.05
+    still_gyro_rad_s: float = 1.5
     rebias_gyro_rad_s: float = 0.05
+    rebias_margin: int = 100
     zupt_sigma_m_s: float = 0.01
     rebias_while_still: bool = True
     bias_time_constant_s: float = 3.0
@@ -101,6 +104,7 @@ class DeadReckoner:
         self._a_prev: F | None = None
         # samples waiting for the stationarity detector's look-ahead: (t, gyro, accel, q_ins)
         self._tail: tuple[NDArray[np.int64], F, F, F | None] | None = None
+        self._rb = self._rb_empty()  # integrated samples waiting for the re-biasing margin
         self.extra_theta_var = 0.0  # added to the attitude variance by the next batch (saturation)
         self.extra_v_var = 0.0
 
@@ -119,32 +123,35 @@ class DeadReckoner:
         self._w_prev = None
         self._a_prev = None
         self._tail = None
+        self._rb = self._rb_empty()
 
     # -- the batch update -----------------------------------------------------------------------
 
-    def _quiet(self, f: F, w: F) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    def _quiet(self, a: F, w: F) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
         """Whether the window of ``still_window`` samples *starting* at each sample is quiet / calm.
 
-        Quiet (zero velocity): the spread of the specific-force norm is small and the mean
-        bias-corrected rate is below ``still_gyro_rad_s`` (a head turning in place is still).  Calm
-        (biases observable): quiet, and the mean rate is below ``rebias_gyro_rad_s`` too.  Entries
-        whose window runs past the end are False.
+        Quiet (zero velocity): the world-frame acceleration hardly varies over the window (RMS over
+        the axes of its standard deviation below ``still_accel_std_m_s2``: a start from rest shows
+        as a ramp, which the specific-force norm would miss) and the mean bias-corrected rate is
+        below ``still_gyro_rad_s`` (a head turning in place is still).  Calm (biases observable):
+        quiet, and the mean rate is below ``rebias_gyro_rad_s`` too.  Entries whose window runs
+        past the end are False.
         """
         W = self.c.still_window
-        n = len(f)
+        n = len(a)
         out = np.zeros(n, dtype=bool)
         calm = np.zeros(n, dtype=bool)
         if n < W:
             return out, calm
-        fn = np.sqrt(np.einsum("ij,ij->i", f, f)) - self.c.gravity_m_s2
+        zero = np.zeros((1, 3))
+        c1 = np.concatenate([zero, np.cumsum(a, axis=0)])
+        c2 = np.concatenate([zero, np.cumsum(a * a, axis=0)])
         wn = np.sqrt(np.einsum("ij,ij->i", w, w))
-        c1 = np.concatenate([[0.0], np.cumsum(fn)])
-        c2 = np.concatenate([[0.0], np.cumsum(fn * fn)])
         cw = np.concatenate([[0.0], np.cumsum(wn)])
-        mean_f = (c1[W:] - c1[:-W]) / W
-        var_f = (c2[W:] - c2[:-W]) / W - mean_f * mean_f
+        mean_a = (c1[W:] - c1[:-W]) / W
+        var_a = ((c2[W:] - c2[:-W]) / W - mean_a * mean_a).sum(axis=1) / 3.0
         mean_w = (cw[W:] - cw[:-W]) / W
-        out[: n - W + 1] = (var_f < self.c.still_accel_std_m_s2**2) & (mean_w < self.c.still_gyro_rad_s)
+        out[: n - W + 1] = (var_a < self.c.still_accel_std_m_s2**2) & (mean_w < self.c.still_gyro_rad_s)
         calm[: n - W + 1] = out[: n - W + 1] & (mean_w < self.c.rebias_gyro_rad_s)
         return out, calm
 
@@ -166,34 +173,39 @@ class DeadReckoner:
             accel = np.concatenate([tf, accel])
             if q_ins is not None and tq is not None:
                 q_ins = np.concatenate([tq, q_ins])
+        m = len(t_ns)
+        W = c.still_window
+        n = m if final else max(0, m - (W - 1))
+        if n == 0:
+            self._tail = (t_ns, gyro, accel, q_ins)
+            return None
         wc_all = gyro - self.bg
         fc_all = accel - self.ba
+        dt_all = np.diff(np.concatenate([[self.t_ns], t_ns])).astype(float) * 1e-9
+        # attitude and world acceleration of every pending sample (the look-ahead ones are computed
+        # again with the next batch, from the same start)
+        if c.use_ins_attitude and q_ins is not None:
+            q_all = qnormalize(q_ins)
+        else:
+            w_prev = wc_all[:1] if self._w_prev is None else self._w_prev[None, :]
+            w_mid = 0.5 * (np.concatenate([w_prev, wc_all[:-1]]) + wc_all)
+            q_all = qnormalize(qmul(self.q, qcumprod(qexp(w_mid * dt_all[:, None]))))
+        a_all = qrotate(q_all, fc_all) + self.g
         use_still = c.zupt or c.rebias_while_still
         if use_still:
-            quiet, calm = self._quiet(fc_all, wc_all)
+            quiet, calm = self._quiet(a_all, wc_all)
         else:
-            quiet = calm = np.zeros(len(t_ns), dtype=bool)
-        W = c.still_window
-        n = len(t_ns) if final else max(0, len(t_ns) - (W - 1))
-        if final and use_still and len(t_ns) >= W:
-            quiet[len(t_ns) - W + 1:] = quiet[len(t_ns) - W]
-            calm[len(t_ns) - W + 1:] = calm[len(t_ns) - W]
-        if n < len(t_ns):
+            quiet = calm = np.zeros(m, dtype=bool)
+        if final and use_still and m >= W:
+            quiet[m - W + 1:] = quiet[m - W]
+            calm[m - W + 1:] = calm[m - W]
+        if n < m:
             self._tail = (t_ns[n:], gyro[n:], accel[n:], None if q_ins is None else q_ins[n:])
         else:
             self._tail = None
-        if n == 0:
-            return None
         t_ns = t_ns[:n]
-        wc, fc, still, calm = wc_all[:n], fc_all[:n], quiet[:n], calm[:n]
-        dt = np.diff(np.concatenate([[self.t_ns], t_ns])).astype(float) * 1e-9
-        if c.use_ins_attitude and q_ins is not None:
-            q = qnormalize(q_ins[:n])
-        else:
-            w_prev = wc[:1] if self._w_prev is None else self._w_prev[None, :]
-            w_mid = 0.5 * (np.concatenate([w_prev, wc[:-1]]) + wc)
-            q = qnormalize(qmul(self.q, qcumprod(qexp(w_mid * dt[:, None]))))
-        a = qrotate(q, fc) + self.g
+        wc, still, calm = wc_all[:n], quiet[:n], calm[:n]
+        dt, q, a = dt_all[:n], q_all[:n], a_all[:n]
         a_prev = a[:1] if self._a_prev is None else self._a_prev[None, :]
         dv = 0.5 * (np.concatenate([a_prev, a[:-1]]) + a) * dt[:, None]
         zupt = still if c.zupt else np.zeros(n, dtype=bool)
@@ -214,11 +226,14 @@ class DeadReckoner:
         self._w_prev, self._a_prev = wc[-1].copy(), a[-1].copy()
         if not c.use_ins_attitude:
             self._correct_tilt(a, dt, still)
-        if c.rebias_while_still and calm.any():
-            self._rebias(wc[calm], a[calm], float(dt[calm].sum()))
+        if c.rebias_while_still:
+            self._rebias_with_margin(calm, wc, a, dt, final)
         return BatchResult(np.asarray(t_ns), p, v, q, wc, still, P0, self.P.copy())
 
     def _correct_tilt(self, a: F, dt: F, still: NDArray[np.bool_]) -> None:
+        tau = self.c.still_tilt_time_constant_s if still.all() else self.c.tilt_time_constant_s
+        if tau is None:
+            return
         f_world = (a - self.g).mean(axis=0)
         norm = float(np.sqrt(f_world @ f_world))
         if abs(norm - self.c.gravity_m_s2) > self.c.tilt_accel_gate_m_s2:
@@ -228,13 +243,38 @@ class DeadReckoner:
         if s < 1e-15:
             return
         angle = float(np.arctan2(s, float(f_world[2] / norm)))
-        tau = self.c.still_tilt_time_constant_s if still.all() else self.c.tilt_time_constant_s
         gain = min(1.0, float(dt.sum()) / tau)
         dq = qexp(axis / s * angle * gain)
         self.q = qnormalize(qmul(dq, self.q))
         # the correction removes part of the tilt uncertainty (horizontal axes)
         self.P[0:2, 0:2] *= (1.0 - gain)
         self.P[0:2, 0:2] += np.eye(2) * (gain * self.c.accel_noise_density / self.c.gravity_m_s2) ** 2
+
+    def _rebias_with_margin(self, calm: NDArray[np.bool_], wc: F, a: F, dt: F, final: bool) -> None:
+        """Re-estimate biases from calm samples that stay calm for ``rebias_margin`` more samples.
+
+        The last calm samples before the wearer starts moving see the first, gentle part of the
+        motion; they are left out.  Samples wait here until ``rebias_margin`` later flags are known.
+        """
+        M = self.c.rebias_margin
+        pc, pw, pa, pd = self._rb
+        calm = np.concatenate([pc, calm])
+        wc = np.concatenate([pw, wc])
+        a = np.concatenate([pa, a])
+        dt = np.concatenate([pd, dt])
+        k = len(calm) - M  # flags decidable for samples [0, k)
+        if k <= 0:
+            self._rb = (calm, wc, a, dt) if not final else self._rb_empty()
+            return
+        bad = np.concatenate([[0], np.cumsum(~calm)])
+        ok = (bad[M + 1: k + M + 1] - bad[:k]) == 0  # calm[j .. j + M] all true
+        if ok.any():
+            self._rebias(wc[:k][ok], a[:k][ok], float(dt[:k][ok].sum()))
+        self._rb = self._rb_empty() if final else (calm[k:], wc[k:], a[k:], dt[k:])
+
+    @staticmethod
+    def _rb_empty() -> tuple[NDArray[np.bool_], F, F, F]:
+        return np.zeros(0, dtype=bool), np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
 
     def _rebias(self, w_still: F, a_still: F, t_still_s: float) -> None:
         alpha = min(1.0, t_still_s / self.c.bias_time_constant_s)

@@ -41,6 +41,7 @@ def params_from_config(c: DeadReckoningConfig) -> DrParams:
         still_tilt_time_constant_s=c.still_tilt_time_constant_s, tilt_accel_gate_m_s2=c.tilt_accel_gate_m_s2,
         zupt=c.zupt, still_window=c.still_window, still_accel_std_m_s2=c.still_accel_std_m_s2,
         still_gyro_rad_s=c.still_gyro_rad_s, rebias_gyro_rad_s=c.rebias_gyro_rad_s, zupt_sigma_m_s=c.zupt_sigma_m_s,
+        rebias_margin=c.rebias_margin,
         rebias_while_still=c.rebias_while_still, bias_time_constant_s=c.bias_time_constant_s,
         gyro_noise_density=c.gyro_noise_density, accel_noise_density=c.accel_noise_density,
         use_ins_attitude=c.attitude_source == "ins")

@@ -65,9 +65,13 @@ def run_node(t_ns, g, f, q=None, controls=(), **params):
 
 
 def drift(m, poses: list[PoseEstimate]) -> tuple[np.ndarray, np.ndarray]:
+    """Position error over time, the estimate turned to the truth's initial heading (dead reckoning
+    starts with yaw 0; a pattern may start facing elsewhere) about the common origin."""
     ok = [p for p in poses if p.status == "ok"]
     ts = np.array([p.t_ns for p in ok]) / 1e9
     est = np.array([p.p_m for p in ok])
+    yaw0 = float(m.rotation(0.0).as_euler("ZYX")[0]) - float(yaw_of(ok[0].quat_xyzw))
+    est = Rotation.from_euler("z", yaw0).apply(est)
     truth = m.position(ts) - m.position(0.0)
     return ts, np.linalg.norm(est - truth, axis=1)
 
