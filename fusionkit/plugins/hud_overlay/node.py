@@ -26,9 +26,11 @@ class HudOverlay:
 
     def process(self, port: str, record: Record) -> None:
         if port == "pose" and isinstance(record, PoseEstimate):
-            self.session.on_pose(record)
+            with self.ctx.task("update"):
+                self.session.on_pose(record)
         elif port == "camera" and isinstance(record, CameraFrame):
-            self.session.on_camera(record)
+            with self.ctx.task("overlay"):
+                self.session.on_camera(record)
         else:
             self.ctx.count("records_ignored")
 

@@ -10,7 +10,7 @@ import numpy as np
 
 from fusionkit.core.frames import R_BODY_OPTICAL, TransformTree, se3
 from fusionkit.core.types import CameraFrame, PoseEstimate
-from fusionkit.errors import ConfigError, GraphError
+from fusionkit.errors import GraphError
 from fusionkit.hud.camera import DisplayModel
 from fusionkit.hud.lod import build_pyramid
 from fusionkit.hud.markers import load_markers
@@ -48,7 +48,6 @@ class HudSession:
         self.tree = tree
         self.counters = counters if counters is not None else {}
         pyramid = None
-        T_world_map = np.eye(4)
         if config.map is not None:
             leaves = extract_leaves(read_octree(config.map))
             if not len(leaves) or not leaves.occupied.any():
@@ -56,15 +55,14 @@ class HudSession:
                 self._count("map_empty")
             else:
                 pyramid = build_pyramid(leaves, num_levels=config.lod_levels)
-            if config.map_frame != config.world_frame:
-                try:
-                    T_world_map = tree.lookup(config.world_frame, config.map_frame)
-                except GraphError as exc:
-                    raise ConfigError(f"hud_overlay: map_frame {config.map_frame!r}: {exc}") from None
         settings = HudSettings(config.budget, config.map_range_m, config.marker_range_m, config.lod_pixels,
                                config.voxel_priority, config.modify_tolerance_px)
         self.hud = HudModel(display_model(config.display), settings, pyramid=pyramid, tree=tree,
-                            world_frame=config.world_frame, T_world_map=T_world_map)
+                            world_frame=config.world_frame)
+        self._pyramid = pyramid
+        self._map_placed = config.map_frame == config.world_frame
+        if not self._map_placed:
+            self.hud.pyramid = None  # shown once the tree places map_frame in the world
         markers = list(config.markers)
         if config.markers_file is not None:
             markers += load_markers(config.markers_file)
@@ -116,6 +114,8 @@ class HudSession:
         T = self.T_child_display(pose.child_frame_id)
         if T is None:
             return None
+        if not self._map_placed and self._pyramid is not None:
+            self._place_map(pose.t_ns)
         up = self.hud.update(pose.matrix() @ T, pose.t_ns)
         self._last_t = pose.t_ns
         self.last = up
@@ -123,6 +123,25 @@ class HudSession:
         if self.diffs is not None:
             self.diffs.write(diff_record(self.hud, up))
         return up
+
+    def _place_map(self, t_ns: int) -> None:
+        """Put the map where the tree says ``map_frame`` is (static: once; moving: at every update)."""
+        try:
+            try:
+                T = self.tree.lookup(self.c.world_frame, self.c.map_frame)
+                self._map_placed = True
+            except GraphError:
+                T = self.tree.lookup(self.c.world_frame, self.c.map_frame, t_ns)
+        except GraphError as exc:
+            self.hud.pyramid = None
+            self._count("updates_without_map_transform")
+            if "map_no_transform" not in self.counters:
+                self.counters["map_no_transform"] = 1
+                log.warning("hud_overlay: map_frame %r is not placed in %r (%s); map hidden until it is",
+                            self.c.map_frame, self.c.world_frame, exc)
+            return
+        self.hud.T_world_map = T
+        self.hud.pyramid = self._pyramid
 
     def on_camera(self, frame: CameraFrame) -> None:
         """Queue a camera image; it is drawn once a pose at or after its time has arrived."""

@@ -115,3 +115,29 @@ def test_bad_inputs_are_one_line_errors_or_counted(tmp_path: Path) -> None:
     markers.write_text("markers:\n  - {id: a, position_m: [1, 2]}\n")
     with pytest.raises(InputError, match=r"markers\.yaml: markers\.0\.position_m"):
         make(tmp_path, markers_file=str(markers))
+
+
+def test_map_in_its_own_frame(tmp_path: Path, wall_map: Path) -> None:
+    """The map is kept in its frame and placed through the tree: moved 3 m towards the wearer here."""
+    ranges = {}
+    for frame in ("world", "map"):
+        node, ctx = make(tmp_path / frame, map=str(wall_map), map_frame=frame, display_frame="hud")
+        ctx.tree.set_static("world", "map", se3(np.eye(3), [-3.0, 0.0, 0.0]))
+        node.process("pose", pose(0.0, 0.0))
+        node.close()
+        first = json.loads((tmp_path / frame / "hud_diffs.jsonl").read_text().splitlines()[0])
+        ranges[frame] = min(it["range_m"] for it in first["added"])
+    # the wall's nearest voxel centre: x = 6.05 m in the map, the display 0.1 m ahead of the head at x = 0
+    assert ranges["world"] == pytest.approx(6.05 - 0.1, abs=0.06)
+    assert ranges["map"] == pytest.approx(3.05 - 0.1, abs=0.06)
+
+
+def test_map_frame_not_in_tree_hides_the_map(tmp_path: Path, wall_map: Path) -> None:
+    node, ctx = make(tmp_path, map=str(wall_map), map_frame="robot_map", display_frame="hud",
+                     markers=[{"id": "door", "position_m": (5.0, 0.0, 1.5)}])
+    node.process("pose", pose(0.0, 0.0))
+    node.process("pose", pose(0.1, 0.0))
+    node.close()
+    lines = [json.loads(s) for s in (tmp_path / "hud_diffs.jsonl").read_text().splitlines()]
+    assert [it["id"] for it in lines[0]["added"]] == ["door"]  # markers still shown, the map is not
+    assert ctx.counters["map_no_transform"] == 1 and ctx.counters["updates_without_map_transform"] == 2
