@@ -141,7 +141,7 @@ def test_simulator_rotating_in_place_drifts_less_than_the_study() -> None:
 
 
 def test_simulator_head_turns_saturate_the_gyro_and_are_counted() -> None:
-    m, t_ns, g, f = study_pattern("head_turns", 12.0)  # peaks above 10 rad/s, the gyro clips at 8.5
+    _m, t_ns, g, f = study_pattern("head_turns", 12.0)  # peaks above 10 rad/s, the gyro clips at 8.5
     assert np.abs(g).max() == pytest.approx(8.5)
     _, _, counters = run_node(t_ns, g, f, gyro_range_rad_s=8.5)
     assert counters["gyro_saturated"] > 0
@@ -315,3 +315,15 @@ def test_velocity_sync_takes_the_given_velocity() -> None:
     assert np.allclose(poses[-1].p_m, v * dt, atol=0.05)
     wrong = VelocitySync(int(t_ns[400]), v, frame_id="map")
     assert run_node(t_ns, g, f, controls=[wrong])[2]["velocity_sync_wrong_frame"] == 1
+
+
+@pytest.mark.parametrize("pattern", ["linear", "circle_in", "rotation", "erratic"])
+def test_corrections_cost_little_on_an_exact_imu(pattern: str) -> None:
+    # ZUPT, re-biasing and the still-time tilt correction must not invent drift where plain
+    # integration has none (smooth starts from rest are the hard case for a stationarity detector)
+    exact = dict(gyro_noise_density=0, accel_noise_density=0, gyro_random_walk=0, accel_random_walk=0,
+                 gyro_turn_on_bias=0, accel_turn_on_bias=0, gyro_scale_error=0, accel_scale_error=0)
+    for seed in range(2):
+        m, t_ns, g, f = study_pattern(pattern, 27.0, seed=seed, **exact)
+        _, err = drift(m, run_node(t_ns, g, f)[0])
+        assert err.max() < 0.2

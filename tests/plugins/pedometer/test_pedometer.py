@@ -94,6 +94,23 @@ def test_synthetic_walk_counts_every_step(step_hz: float) -> None:
     assert np.all(gaps >= 0.3)  # the minimum step interval
 
 
+@pytest.mark.parametrize("pattern", ["linear", "circle_in"])
+def test_helmet_steps_on_the_simulator_walks(pattern: str) -> None:
+    # the simulator's walking helmet: gait bob and heel strikes at 1.8 Hz while moving
+    from fusionkit.sim.config import ImuSim
+    from fusionkit.sim.patterns import make_motion
+    from fusionkit.sim.sensors import sample_times_ns, simulate_imu
+
+    m = make_motion(pattern, "walk", seconds=60.0, still_s=2.0, seed=1)
+    c = ImuSim()
+    t_ns = sample_times_ns(60.0, c.rate_hz)
+    imu = simulate_imu(m, t_ns, np.random.default_rng(1), **c.model_dump(exclude={"rate_hz"}))
+    speed = np.linalg.norm(m.velocity(t_ns / 1e9)[:, :2], axis=1)
+    expected = 1.8 * np.count_nonzero(speed > 0.5) / c.rate_hz  # steps while walking at speed
+    steps, _ = run_node(t_ns, imu.accel_m_s2)
+    assert abs(len(steps) - expected) <= 0.02 * expected
+
+
 def test_standing_still_gives_no_steps() -> None:
     rng = np.random.default_rng(3)
     t = (np.arange(3000) * 1e7).astype(np.int64)
