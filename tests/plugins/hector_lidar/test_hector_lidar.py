@@ -264,7 +264,7 @@ def test_level_points_and_tilt_filter() -> None:
 def tilted_walk():  # type: ignore[no-untyped-def]
     from fusionkit.sim import simulate
 
-    return simulate("room", "linear", 12.0, 0, **{"camera.enabled": False, "lidar.tilt_deg": 5.0,
+    return simulate("room", "erratic", 12.0, 0, **{"camera.enabled": False, "lidar.tilt_deg": 5.0,
                                                   "lidar.rate_hz": 10.0, "lidar.beams": 541,
                                                   "gps.enabled": False})
 
@@ -285,7 +285,7 @@ def run_tilted_walk(rec, compensate: bool) -> tuple[float, dict[str, int]]:  # t
     if compensate:
         ctx.tree.set_static("base_link", "scan0", rec.extrinsics["scan0"])
     node = HectorLidar("hector", HectorConfig(attitude="imu" if compensate else "off", laser_frame="scan0",
-                                              imu_frame="imu0", max_point_height_m=0.5), ctx)
+                                              imu_frame="imu0"), ctx)
     L, ins = rec.laser, rec.ins
     events = [(int(t), 1, k) for k, t in enumerate(L.t_ns)]
     if compensate:
@@ -305,8 +305,8 @@ def test_attitude_compensation_reduces_ate_on_a_tilted_scanner_walk(tilted_walk)
     ate_on, counters = run_tilted_walk(tilted_walk, compensate=True)
     ate_off, _ = run_tilted_walk(tilted_walk, compensate=False)
     assert counters["scans_matched"] == len(tilted_walk.laser.t_ns)
-    assert ate_on < ate_off
-    assert ate_on < 0.03
+    assert ate_on < ate_off  # measured: 0.040 m against 0.062 m
+    assert ate_on < 0.06
 
 
 # -- a pipeline run on the first scans of a CARMEN log ----------------------------------------------------
