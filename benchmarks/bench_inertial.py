@@ -189,30 +189,39 @@ def accuracy(plot_path: str) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "plugins" / "imu_deadreckoning"))
     import test_deadreckoning as dr_tests
 
-    m, t_ns, g, f = dr_tests.sim_imu(32.0, still_s=40.0)
-    for label, kw in (("ZUPT on", {}), ("ZUPT off", {"zupt": False, "rebias_while_still": False})):
-        _, err = dr_tests.drift(m, dr_tests.run_node(t_ns, g, f, **kw)[0])
-        print(f"sim standing 2 s + 30 s, {label}: max drift {err.max():.4f} m, final {err[-1]:.4f} m")
-    m, t_ns, g, f = dr_tests.sim_imu(27.0, still_s=2.0)
-    fig, ax = plt.subplots(figsize=(7, 4))
-    variants = (("defaults (tilt tau 60 s, ZUPT on)", {}),
-                ("gyro-only attitude in motion", {"tilt_time_constant_s": 1e9}),
-                ("tilt tau 10 s (the EuRoC setting)", {"tilt_time_constant_s": 10.0}))
-    for label, kw in variants:
-        ts, err = dr_tests.drift(m, dr_tests.run_node(t_ns, g, f, **kw)[0])
-        print(f"sim walk 25 s after 2 s still, {label}: drift at 25 s walking {err[-1]:.2f} m "
-              f"(at 12.5 s: {err[np.searchsorted(ts, 14.5)]:.2f} m)")
-        ax.plot(ts - 2.0, err, label=label)
-    ax.plot([25], [5.8], "kx", ms=8, label="2016 study: 5.8 m after 25 s back-and-forth")
-    ax.plot([25], [0.6], "k+", ms=10, label="2016 study: 0.6 m after 25 s rotating in place")
-    ax.set_xlabel("time since the walk started, s")
-    ax.set_ylabel("position error, m")
-    ax.set_title("Dead reckoning, simulated helmet walk (ADIS16448-class noise, biases)", fontsize=10)
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
+    # the study's motion patterns from the simulator (issue 5), worn while walking, with its default
+    # IMU errors (ADIS16448-like noise and random walks, 5 mrad/s and 0.05 m/s^2 turn-on biases,
+    # 0.2 % scale errors, 8.5 rad/s gyro clipping)
+    study = {"static": 0.0, "rotation": 0.6, "linear": 5.8}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for pattern, seconds in (("static", 32.0), ("rotation", 27.0), ("linear", 27.0)):
+        for label, imu_kw in (("simulator defaults", {}), ("no accel turn-on bias", {"accel_turn_on_bias": 0.0})):
+            finals, free = [], []
+            for seed in range(3):
+                m, t_ns, g, f = dr_tests.study_pattern(pattern, seconds, seed=seed, **imu_kw)
+                ts, err = dr_tests.drift(m, dr_tests.run_node(t_ns, g, f)[0])
+                finals.append(err[-1] if pattern != "static" else err.max())
+                ts0, err0 = dr_tests.drift(m, dr_tests.run_node(t_ns, g, f, **dr_tests.PLAIN)[0])
+                free.append(err0[-1])
+                if seed == 0:
+                    ax = axes[0] if label == "simulator defaults" else axes[1]
+                    line, = ax.plot(ts - 2.0, err, label=f"{pattern}")
+                    ax.plot(ts0 - 2.0, err0, ls=":", color=line.get_color(), label=f"{pattern}, plain integration")
+            what = "max drift over 30 s standing" if pattern == "static" else "drift after 25 s"
+            print(f"sim {pattern:8s} ({label}): {what}: {', '.join(f'{e:.3f}' for e in finals)} m "
+                  f"(seeds 0-2); plain integration {', '.join(f'{e:.2f}' for e in free)} m")
+    for ax, title in zip(axes, ("simulator's default IMU errors", "the same without accel turn-on bias"),
+                         strict=True):
+        ax.plot([25, 25], [0.6, 5.8], "kx", ms=8, label="2016 study: 0.6 m rotating, 5.8 m back-and-forth")
+        ax.set_xlabel("time since the motion started, s")
+        ax.set_ylabel("position error, m")
+        ax.set_title(f"Dead reckoning (ZUPT on), study patterns: {title}", fontsize=9)
+        ax.set_yscale("symlog", linthresh=0.1)
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(plot_path, dpi=120)
-    print(f"plot: {plot_path}")
+    print(f"plot: {plot_path} (seed 0; the study's figures: {study})")
 
     root = shared_data_root()
     eu = root / "euroc_v101_micro"
