@@ -170,3 +170,15 @@ def test_trunk_casting_paths_agree() -> None:
     assert (few.surface > 0).sum() > 100
     assert np.array_equal(few.surface, many.surface[:3000])
     assert np.allclose(np.nan_to_num(few.t_m, posinf=0), np.nan_to_num(many.t_m[:3000], posinf=0), atol=1e-5)
+
+
+def test_imu_settings_are_exactly_the_imu_model_arguments() -> None:
+    """Other packages' tests call ``simulate_imu(motion, t_ns, rng, **ImuSim().model_dump(exclude={"rate_hz"}))``."""
+    from fusionkit.sim.config import ImuSim
+    from fusionkit.sim.patterns import make_motion
+    from fusionkit.sim.sensors import sample_times_ns, simulate_imu
+
+    m = make_motion("linear", "walk", seconds=2.0, still_s=1.0, seed=0)
+    imu = simulate_imu(m, sample_times_ns(2.0, 200.0), np.random.default_rng(0),
+                       **ImuSim().model_dump(exclude={"rate_hz"}))
+    assert imu.gyro_rad_s.shape == (401, 3)
