@@ -47,6 +47,8 @@ class Pedometer:
         self._t_last: int | None = None
         self._yaw: float | None = None
         self._warned: set[str] = set()
+        self._max_gap_ns = config.max_gap_s * 1e9
+        self._batch = config.batch_samples
         self.count = 0
 
     def process(self, port: str, record: Record) -> None:
@@ -58,34 +60,45 @@ class Pedometer:
             self._count_warn("unexpected_records", f"ignoring a {type(record).__name__} on port {port!r}")
             return
         t = record.t_ns
-        if self._t_last is not None and t <= self._t_last:
-            key = "repeated_samples" if t == self._t_last else "time_backwards"
-            self._count_warn(key, f"skipping samples whose time does not increase (t_ns={t})")
-            return
-        a = record.accel_m_s2
-        if np.shape(a) != (3,) or not math.isfinite(float(a[0]) + float(a[1]) + float(a[2])):
-            self._count_warn("nonfinite_samples", f"skipping samples with a NaN, infinite or missing "
-                                                  f"accelerometer (t_ns={t})")
-            return
-        if self._t_last is not None and (t - self._t_last) * 1e-9 > self.c.max_gap_s:
-            self._count_warn("gaps", f"{(t - self._t_last) * 1e-9:.3f} s without samples before t_ns={t}; "
-                                     "the filter restarts")
-            self._flush()
-            self._emit(self.detector.finish())
-            self.detector = StepDetector(detector_params(self.c))
+        t_last = self._t_last
+        if t_last is not None:
+            if t <= t_last:
+                key = "repeated_samples" if t == t_last else "time_backwards"
+                self._count_warn(key, f"skipping samples whose time does not increase (t_ns={t})")
+                return
+            if t - t_last > self._max_gap_ns:
+                self._count_warn("gaps", f"{(t - t_last) * 1e-9:.3f} s without samples before t_ns={t}; "
+                                         "the filter restarts")
+                self._flush()
+                self._emit(self.detector.finish())
+                self.detector = StepDetector(detector_params(self.c))
         self._t_last = t
         self._t.append(t)
-        self._a.append(a)
-        if len(self._t) >= self.c.batch_samples:
+        self._a.append(record.accel_m_s2)
+        if len(self._t) >= self._batch:
             self._flush()
 
     def _flush(self) -> None:
         if not self._t:
             return
-        steps = self.detector.process(np.array(self._t, dtype=np.int64), np.array(self._a, dtype=float))
+        t = np.array(self._t, dtype=np.int64)
+        try:
+            a = np.array(self._a, dtype=float).reshape(-1, 3)
+        except ValueError:  # a sample without three accelerometer values: keep the well-formed ones
+            good = [k for k, ak in enumerate(self._a) if np.shape(ak) == (3,)]
+            self._count_warn("nonfinite_samples", "skipping samples without three accelerometer values",
+                             len(t) - len(good))
+            t = t[good]
+            a = np.array([self._a[k] for k in good], dtype=float).reshape(-1, 3)
         self._t.clear()
         self._a.clear()
-        self._emit(steps)
+        ok = np.isfinite(a).all(axis=1)
+        if not ok.all():
+            self._count_warn("nonfinite_samples", f"skipping samples with a NaN or infinite accelerometer "
+                                                  f"(first at t_ns={int(t[~ok][0])})", int((~ok).sum()))
+            t, a = t[ok], a[ok]
+        if len(t):
+            self._emit(self.detector.process(t, a))
 
     def _emit(self, steps: list[tuple[int, float]]) -> None:
         c = self.c
@@ -103,8 +116,8 @@ class Pedometer:
         if steps:
             self.ctx.count("steps", len(steps))
 
-    def _count_warn(self, key: str, message: str) -> None:
-        self.ctx.count(key)
+    def _count_warn(self, key: str, message: str, n: int = 1) -> None:
+        self.ctx.count(key, n)
         if key not in self._warned:
             self._warned.add(key)
             self.ctx.log.warning("%s: %s (counted as %s)", self.name, message, key)
