@@ -102,6 +102,9 @@ class FusionConfig(StrictModel):
     gyro_noise_density: float = Field(1.7e-4, gt=0, description="Gyro white noise, rad/s/sqrt(Hz)")
     accel_random_walk: float = Field(3.0e-3, gt=0, description="Accelerometer bias random walk, m/s^3/sqrt(Hz)")
     gyro_random_walk: float = Field(1.9e-5, gt=0, description="Gyro bias random walk, rad/s^2/sqrt(Hz)")
+    imu_average_samples: int = Field(1, ge=1, le=50, description="Causal moving average over this many IMU "
+                                     "samples before the filter sees them (vibration; delays the signal by "
+                                     "(n-1)/2 samples); 1: off")
     scale_random_walk: float = Field(1e-4, ge=0, description="Visual-scale drift, (visual units per metre)/sqrt(s)")
     max_visual_maps: int = Field(2, ge=0, le=16, description="Visual map frames the state holds (a tracker's "
                                                              "new map after a loss takes the next one)")

@@ -111,6 +111,7 @@ class FusionEkf:
         self._timed_out: set[str] = set()
         self._warned: set[str] = set()
         self._rejections: dict[str, int] = {}
+        self._avg: deque[tuple[F, F]] = deque(maxlen=config.imu_average_samples)
         self._n_imu = 0
         self._still = _Stillness(config.zupt.window, config.zupt.accel_std_m_s2, config.zupt.gyro_rad_s)
         self._still_count = 0
@@ -239,7 +240,12 @@ class FusionEkf:
                 self._static_init(rec)
             return
         eng = self.engine
-        if eng.imu(rec.t_ns, rec.gyro_rad_s, rec.accel_m_s2) == "too_old":
+        gyro, accel = rec.gyro_rad_s, rec.accel_m_s2
+        if self.c.imu_average_samples > 1:
+            self._avg.append((gyro, accel))
+            gyro = np.mean([a[0] for a in self._avg], axis=0)
+            accel = np.mean([a[1] for a in self._avg], axis=0)
+        if eng.imu(rec.t_ns, gyro, accel) == "too_old":
             self.ctx.count("imu_too_old")
             return
         if self.c.zupt.enabled:
@@ -355,9 +361,12 @@ class FusionEkf:
         v = (tc @ (P - P.mean(axis=0))) / float(tc @ tc)  # least-squares velocity, visual units/s
         sigma_v = src.position_std_m / np.sqrt(float(tc @ tc))
         if float(np.linalg.norm(v)) < 3.0 * sigma_v:
+            # the fitted velocity is that of the window's middle: apply it there (lag buffer and replay),
+            # so that the start of a motion is not taken for stillness
+            t_mid = win[0][0] + round(float(t.mean()) * 1e9)
             Rz = np.eye(3) * self.c.zupt.velocity_std_m_s**2
-            self.engine.measure(t_ns, Measurement("visual_still", self._zupt_model, np.zeros(3), Rz, None))
-            self.ctx.count("visual_still_updates")
+            res = self.engine.measure(t_mid, Measurement("visual_still", self._zupt_model, np.zeros(3), Rz, None))
+            self.ctx.count("visual_still_updates" if res != "too_old" else "visual_still_too_old")
 
     def _map_initializer(self, block: str, T: F, src: SourceConfig) -> Any:
         """Tie a new visual map's frame to the world through the current estimate."""

@@ -21,6 +21,9 @@ from fusionkit.plugins.fusion.node import FusionEkf
 MEASURES: list[str] = ["x", "y", "z", "roll", "pitch", "yaw"]
 STILL_S = 1.0  #: visual stillness window, s
 GYRO_N = 1.6968e-4  #: EuRoC imu0/sensor.yaml
+SIGMA: list[float] = []  #: sqrt(P) of the scale after each visual update (diagnostics)
+AVG_N = 10  #: IMU moving average, samples
+ACC_N = 0.02  #: accelerometer white noise used by the filter, m/s^2/sqrt(Hz)
 SCALE = 0.37  #: visual units per metre of the stand-in tracker
 
 
@@ -49,9 +52,9 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
         # EuRoC imu0/sensor.yaml noise figures, except the accelerometer's white noise: the rotors shake
         # the IMU (accel-norm std 0.3 m/s^2 on the ground, 1.4-2.2 in flight, at 200 Hz), far above the
         # datasheet's 2e-3 m/s^2/sqrt(Hz)
-        "accel_noise_density": 0.08, "gyro_noise_density": GYRO_N,
+        "accel_noise_density": ACC_N, "gyro_noise_density": GYRO_N,
         "accel_random_walk": 3.0e-3, "gyro_random_walk": 1.9393e-5,
-        "max_visual_maps": 1,
+        "max_visual_maps": 1, "imu_average_samples": AVG_N,
         "init": {"mode": "static", "static_samples": 200, "visual_still_window_s": STILL_S,
                  "scale": 1.0, "scale_std": 1.0, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01},
         "sources": {"pose_vis": {"model": "visual_pose", "measures": MEASURES,
@@ -80,6 +83,7 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
             if node.engine is not None:
                 t_s.append((vis[i_vis][0] - t0) * 1e-9)
                 scale.append(float(node.engine.flt.x["scale"][0]))
+                SIGMA.append(float(np.sqrt(node.engine.flt.P[15, 15])))
             i_vis += 1
         node.process("imu", ImuSample(t, row[1:4].copy(), row[4:7].copy()))
     node.close()
