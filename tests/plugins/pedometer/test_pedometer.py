@@ -184,3 +184,71 @@ def test_steps_csv_writes_rows_as_they_come_and_needs_an_output_dir(tmp_path) ->
     mem.process("steps", StepEvent(10, 0.7))
     mem.close()
     assert mem.path is None and mem.count == 1
+
+
+PIPELINE = """
+name: dr_and_steps
+input:
+  reader: synthetic
+  streams:
+    imu: {type: imu}
+frames:
+  - {parent: base_link, child: imu}
+nodes:
+  dr:
+    plugin: imu_deadreckoning
+    inputs: {imu: imu}
+    outputs: {pose: dr_pose}
+  ped:
+    plugin: pedometer
+    inputs: {imu: imu, pose: dr_pose}
+    outputs: {steps: steps}
+  out:
+    plugin: steps_csv
+    inputs: {steps: steps}
+output:
+  trajectory: dr_pose
+"""
+
+
+def test_pipeline_with_dead_reckoning_writes_steps_csv(tmp_path) -> None:
+    import yaml
+
+    from fusionkit.core.config import parse_pipeline
+
+    cfg = parse_pipeline(yaml.safe_load(PIPELINE), source="<test>", text=PIPELINE)
+    result = run_pipeline(cfg, "synthetic:walk?seconds=40", tmp_path)
+    assert result.summary["status"] == "ok"
+    rows = np.loadtxt(tmp_path / "steps.csv", delimiter=",", skiprows=1, ndmin=2)
+    walking_s = 40.0 - 3.0 - 1.0  # the synthetic walk stands 3 s, then ramps up to speed
+    assert abs(len(rows) - 1.8 * walking_s) <= 0.05 * 1.8 * walking_s
+    assert result.summary["nodes"]["ped"]["counters"]["steps"] == len(rows)
+
+
+def test_steps_take_the_dead_reckoned_heading() -> None:
+    from fusionkit.plugins.imu_deadreckoning.config import DeadReckoningConfig
+    from fusionkit.plugins.imu_deadreckoning.node import ImuDeadReckoning
+    from fusionkit.sim.motion import helmet_walk
+
+    m = helmet_walk(40.0, still_s=3.0, seed=2)
+    t = np.arange(8001) / 200.0
+    g, f = m.gyro(t), m.specific_force(t)
+    steps: list[StepEvent] = []
+    ped = Pedometer("ped", PedometerConfig(), NodeContext("ped", lambda port, rec: steps.append(rec)))
+    dr = ImuDeadReckoning("dr", DeadReckoningConfig(), NodeContext(
+        "dr", lambda port, rec: ped.process("pose", rec) if port == "pose" else None))
+    for k in range(len(t)):  # what the router does: the pose reaches the pedometer before the sample
+        rec = ImuSample(round(t[k] * 1e9), g[k], f[k])
+        dr.process("imu", rec)
+        ped.process("imu", rec)
+    dr.close()
+    ped.close()
+    assert len(steps) > 50
+    ts = np.array([s.t_ns for s in steps]) / 1e9
+    yaw_true = m.rotation(ts).as_euler("ZYX")[:, 0]  # the helmet's yaw (head sway included)
+    err = np.angle(np.exp(1j * (np.array([s.heading_rad for s in steps]) - yaw_true)))
+    # the latest dead-reckoned pose lags the step by the node's latency (batch + look-ahead), while
+    # the head sways by up to 0.25 rad at 0.2 Hz and the walk turns at 0.48 rad/s (measured: 0.06 rad)
+    assert np.sqrt(np.mean(err**2)) < 0.15
+    d = np.array([s.displacement_m for s in steps])
+    assert np.allclose(np.linalg.norm(d, axis=1), [s.stride_m for s in steps])
