@@ -136,3 +136,35 @@ def test_alignment_recovers_the_odometry_heading(shared_data) -> None:
     assert node.alignment is not None and node.alignment.yaw_rad == pytest.approx(yaw, abs=0.05)
     T = ctx.tree.lookup("enu", "odom")
     assert np.allclose(T[:3, :3] @ p_odom[-1] + T[:3, 3], p_enu_odom[-1], atol=3.0)
+
+
+def test_simulated_walk_fixes_pass_the_gate_and_injected_jumps_do_not() -> None:
+    from fusionkit.sim.config import GpsSim
+    from fusionkit.sim.patterns import make_motion
+    from fusionkit.sim.sensors import sample_times_ns, simulate_gps
+
+    c = GpsSim()
+    m = make_motion("trail", "walk", seconds=120.0, still_s=2.0, seed=3)
+    T_body_antenna = np.eye(4)
+    T_body_antenna[:3, 3] = c.antenna_m
+    gps = simulate_gps(m, sample_times_ns(120.0, c.rate_hz), np.random.default_rng(3), T_body_antenna=T_body_antenna,
+                       sigma_m=c.sigma_m, vertical_factor=c.vertical_factor, dropout_rate_hz=c.dropout_rate_hz,
+                       dropout_mean_s=c.dropout_mean_s, origin_lla=c.origin_lla)
+    sig = c.sigma_m  # the simulator's 1-sigma horizontal error (correlated + white)
+    cov = np.diag([sig**2, sig**2, (c.vertical_factor * sig) ** 2])
+    lat, lon, alt = gps.latitude_deg.copy(), gps.longitude_deg.copy(), gps.altitude_m.copy()
+    frame = EnuFrame(*c.origin_lla)
+    jumps = [150, 300, 450]
+    for k in jumps:  # 50 m north of where the receiver said it was
+        e, n, u = frame.from_geodetic(lat[k], lon[k], alt[k])
+        lat[k], lon[k], alt[k] = frame.to_geodetic(np.array([e, n + 50.0, u]))
+    fixes = [GpsFix(int(t), float(a), float(b), float(h), cov) for t, a, b, h in zip(gps.t_ns, lat, lon, alt,
+                                                                                  strict=True)]
+    out, counters, _, _ = run(fixes, datum_latitude_deg=c.origin_lla[0], datum_longitude_deg=c.origin_lla[1],
+                              datum_altitude_m=c.origin_lla[2])
+    emitted = {p.t_ns for p in out}
+    assert all(int(gps.t_ns[k]) not in emitted for k in jumps)
+    assert counters["rejected_outliers"] <= len(jumps) + 0.01 * len(fixes)  # few honest fixes lost
+    got = np.array([p.p_m for p in out])
+    truth = np.array([gps.enu_true_m[i] for i, t in enumerate(gps.t_ns) if int(t) in emitted])
+    assert np.sqrt(np.mean(np.sum((got - truth)[:, :2] ** 2, axis=1))) < 3 * sig
