@@ -122,6 +122,7 @@ class Exposure:
     gain_period_s: float = 7.0
     glare: float = 0.0
     vignetting: float = 0.25
+    supersample: int = 1
 
 
 class SceneLike(Protocol):
@@ -155,11 +156,24 @@ class Renderer:
         self.pixel_angle = np.arccos(np.clip(np.sum(rays * nb, axis=1), -1, 1)).astype(np.float32)
         r2 = ((u - c.width / 2) ** 2 + (v - c.height / 2) ** 2) / ((c.width / 2) ** 2 + (c.height / 2) ** 2)
         self.vignette = (1.0 - self.exposure.vignetting * r2.ravel()).astype(np.float32)
+        # k x k rays spread evenly over each pixel's square, averaged (a box filter: area sampling)
+        k = max(1, int(self.exposure.supersample))
+        self._sub_rays_T: F32 | None = None
+        if k > 1:
+            off = (np.arange(k) + 0.5) / k - 0.5
+            subs = [unproject_pixels(c, uv + np.array([dx, dy])) for dy in off for dx in off]
+            self._sub_rays_T = np.ascontiguousarray(np.concatenate(subs).T.astype(np.float32))
+            self._sub_angle = np.tile(self.pixel_angle / np.float32(k), k * k)
+        # the coarse grid's own rays, for the image motion of the blur
+        self._coarse_rays_T = np.ascontiguousarray(
+            self.rays_cam.reshape(c.height, c.width, 3)[self._coarse].reshape(-1, 3).T)
 
     def geometry(self, T_world_cam: F64) -> tuple[Hit, F32]:
         """The hit of every pixel ray, and the world rays (N, 3), for the optical-frame pose given."""
+        return self._cast(T_world_cam, self._rays_T)
+
+    def _cast(self, T_world_cam: F64, r: F32) -> tuple[Hit, F32]:
         R = np.asarray(T_world_cam[:3, :3], np.float32)
-        r = self._rays_T
         # three explicit rows (no BLAS call: its threads only get in the way here); columns contiguous
         D = np.stack([R[i, 0] * r[0] + R[i, 1] * r[1] + R[i, 2] * r[2] for i in range(3)]).T
         hit = self.scene.intersect(np.asarray(T_world_cam[:3, 3], float), D)
@@ -171,13 +185,18 @@ class Renderer:
         the middle pose being ``T_world_cam``); ``t_s`` drives gain changes; ``rng`` adds noise."""
         c = self.camera
         ex = self.exposure
-        hit, D = self.geometry(T_world_cam)
-        foot = hit.t_m * self.pixel_angle / np.maximum(hit.cos_incidence, np.float32(0.15))
-        g = self.scene.shade(hit, foot)
+        if self._sub_rays_T is None:
+            hit, _ = self.geometry(T_world_cam)
+            foot = hit.t_m * self.pixel_angle / np.maximum(hit.cos_incidence, np.float32(0.15))
+            g = self.scene.shade(hit, foot)
+        else:
+            hit, _ = self._cast(T_world_cam, self._sub_rays_T)
+            foot = hit.t_m * self._sub_angle / np.maximum(hit.cos_incidence, np.float32(0.15))
+            g = self.scene.shade(hit, foot).reshape(-1, c.width * c.height).mean(axis=0)
         g *= self.vignette
         img = g.reshape(c.height, c.width)
         if T_world_cam_end is not None and ex.blur_samples > 1:
-            img = self._blur(img, hit, D, T_world_cam, T_world_cam_end)
+            img = self._blur(img, T_world_cam, T_world_cam_end)
         gain = 1.0 + ex.gain_variation * np.sin(2 * np.pi * t_s / ex.gain_period_s)
         img = img * np.float32(gain)
         if ex.glare > 0 and self.light_world is not None:
@@ -186,12 +205,12 @@ class Renderer:
             img = img + rng.normal(0.0, ex.noise_sigma, img.shape).astype(np.float32)
         return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
-    def _blur(self, img: F32, hit: Hit, D: F32, T0: F64, T1: F64) -> F32:
+    def _blur(self, img: F32, T0: F64, T1: F64) -> F32:
         """Average of the image warped along each pixel's motion from mid-exposure to its ends."""
         c = self.camera
         h, w = c.height, c.width
-        t = np.where(np.isfinite(hit.t_m), hit.t_m, np.float32(1e3)).reshape(h, w)[self._coarse].ravel()
-        Dc = D.reshape(h, w, 3)[self._coarse].reshape(-1, 3)
+        hit, Dc = self._cast(T0, self._coarse_rays_T)
+        t = np.where(np.isfinite(hit.t_m), hit.t_m, np.float32(1e3))
         Xw = T0[:3, 3] + t[:, None].astype(float) * Dc
         # where each (coarse) pixel's point is seen at the end of the exposure
         Xc = (Xw - T1[:3, 3]) @ T1[:3, :3]

@@ -31,6 +31,8 @@ class CameraSim(StrictModel):
                                   "mean brightness (0: constant exposure)")
     gain_period_s: float = Field(7.0, gt=0, description="Period of the exposure swing, s")
     glare: float = Field(0.0, ge=0, le=1, description="Glare halo around the ceiling light, fraction of white")
+    supersample: int = Field(1, ge=1, le=4, description="Rays per pixel side: k x k rays over each pixel, "
+                             "averaged (area sampling, no aliased edges; k^2 times the render time)")
     translation_m: Vec3 = Field((0.09, 0.0, 0.05), description="Camera centre in the body (IMU) frame, m")
     pitch_down_deg: float = Field(8.0, ge=-90, le=90, description="Camera tilt below the body's forward axis, deg")
 

@@ -126,7 +126,8 @@ class Recording:
     def renderer(self) -> Renderer:
         if self._renderer is None:
             c = self.config.camera
-            ex = Exposure(c.exposure_s, c.blur_samples, c.noise_sigma, c.gain_variation, c.gain_period_s, c.glare)
+            ex = Exposure(c.exposure_s, c.blur_samples, c.noise_sigma, c.gain_variation, c.gain_period_s, c.glare,
+                          supersample=c.supersample)
             light = (0.0, 0.0, self.scene.room.hi[2] - 0.1) if isinstance(self.scene, RoomScene) else None
             self._renderer = Renderer(self.scene, self.camera, ex, light)
         return self._renderer

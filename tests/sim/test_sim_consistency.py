@@ -76,7 +76,10 @@ def test_every_recording_starts_still() -> None:
     assert np.linalg.norm(rec.motion.velocity(t[~still][-10:]), axis=1).min() > 0.3
 
 
-def test_checkerboard_corners_land_where_the_camera_model_projects_them() -> None:
+@pytest.mark.parametrize(("supersample", "max_px", "median_px"), [(1, 1.0, 0.5), (3, 0.3, 0.15)])
+def test_checkerboard_corners_land_where_the_camera_model_projects_them(supersample: int, max_px: float,
+                                                                          median_px: float) -> None:
+    """One ray per pixel aliases hard edges (error up to half a pixel); 3 x 3 rays per pixel resolve them."""
     rec = simulate("room", "static", seconds=1.0, seed=0, mode="cart", **NO_CAMERA)
     t_ns = int(rec.truth_t_ns[0])
     T_wc = rec.T_world_cam(t_ns)
@@ -86,7 +89,8 @@ def test_checkerboard_corners_land_where_the_camera_model_projects_them() -> Non
     marker = Marker(1, (p_wall[1] - cols * sq / 2 + 0.2, p_wall[2] - rows * sq / 2 - 0.1), (cols, rows), sq)
     scene = room_scene(0, markers=[marker])
     cam = rec.camera
-    img = Renderer(scene, cam, Exposure(noise_sigma=0.0, blur_samples=1, vignetting=0.0)).render(T_wc)
+    ex = Exposure(noise_sigma=0.0, blur_samples=1, vignetting=0.0, supersample=supersample)
+    img = Renderer(scene, cam, ex).render(T_wc)
     found, corners = cv2.findChessboardCornersSB(img, (cols - 1, rows - 1))
     assert found
     detected = corners.reshape(-1, 2)
@@ -95,10 +99,10 @@ def test_checkerboard_corners_land_where_the_camera_model_projects_them() -> Non
     expected = cam.project(X_cam)  # OpenCV's projection, independent of the renderer's own model
     d = np.linalg.norm(detected[:, None, :] - expected[None, :, :], axis=2)
     assert len(expected) == len(detected) == (cols - 1) * (rows - 1)
-    assert d.min(axis=1).max() < 1.0
+    assert d.min(axis=1).max() < max_px
     nearest = expected[d.argmin(axis=1)]
     assert np.abs((detected - nearest).mean(axis=0)).max() < 0.25  # no systematic half-pixel shift
-    assert np.median(d.min(axis=1)) < 0.5
+    assert np.median(d.min(axis=1)) < median_px
 
 
 def test_every_ray_hit_projects_back_to_its_pixel() -> None:
