@@ -34,8 +34,9 @@ nodes:
     params:
       filter: ekf                      # error-state EKF (Joseph update); ukf: filterpy sigma points
       gravity_m_s2: 9.81               # local gravity, m/s^2
-      accel_noise_density: 0.08        # m/s^2/sqrt(Hz): inflated from the datasheet's 2e-3, the rotors
-                                       # shake the IMU (accel-norm std 0.3 m/s^2 on the ground, ~2 in flight)
+      imu_average_samples: 10          # causal moving average over 10 samples (50 ms) against rotor
+                                       # vibration (accel-norm std 0.3 m/s^2 on the ground, ~2 in flight)
+      accel_noise_density: 0.02        # m/s^2/sqrt(Hz): inflated from the datasheet's 2e-3 (vibration)
       gyro_noise_density: 1.6968e-4    # rad/s/sqrt(Hz), imu0/sensor.yaml
       accel_random_walk: 3.0e-3        # m/s^3/sqrt(Hz), imu0/sensor.yaml
       gyro_random_walk: 1.9393e-5      # rad/s^2/sqrt(Hz), imu0/sensor.yaml
