@@ -133,3 +133,22 @@ def test_visual_scale_on_simulated_walk() -> None:
     s = float(node.engine.flt.x["scale"][0])  # visual units per metre
     assert abs(s / 0.37 - 1.0) < 0.03
     assert ctx.counters["visual_maps"] == 1
+
+
+def test_ukf_node_matches_ekf_node_on_a_short_walk() -> None:
+    """The same records through filter: ekf and filter: ukf end close together."""
+    mo = helmet_walk(4.0, still_s=1.0)
+    t = np.arange(0.0, 4.0, 0.005)
+    gy, sf = mo.gyro(t), mo.specific_force(t)
+    ends = []
+    for kind in ("ekf", "ukf"):
+        node, _, _ = _node(MOCAP, filter=kind, init={"static_samples": 100})
+        for i, ti in enumerate(t):
+            tn = round(ti * 1e9)
+            if i % 20 == 0 and i:
+                node.process("pose_mocap", PoseEstimate(tn, mo.position(ti).reshape(3) - mo.position(0.0).reshape(3),
+                                                        np.array([0, 0, 0, 1.0])))
+            node.process("imu", ImuSample(tn, gy[i], sf[i]))
+        assert node.engine is not None
+        ends.append(node.engine.flt.x["p"].copy())
+    assert np.linalg.norm(ends[0] - ends[1]) < 5e-3
