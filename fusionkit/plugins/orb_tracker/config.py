@@ -66,6 +66,12 @@ class OrbTrackerConfig(StrictModel):
     mapping: Literal["thread", "inline"] = Field(
         "thread", description="'thread': local mapping and bundle adjustment in a background thread (never "
                               "blocks tracking); 'inline': run it right after each keyframe (deterministic)")
+    mapping_max_lag_keyframes: int = Field(
+        0, ge=0, le=10, description="Thread mode: keyframes the back end may fall behind by (count).  0 = a new "
+                                    "keyframe waits until the previous one is mapped (tracking of the frames "
+                                    "between keyframes still overlaps with mapping); >0 = tracking never waits "
+                                    "and skips keyframes while that many are queued (real-time, less accurate "
+                                    "when the machine is slower than the camera)")
     ba_window: int = Field(8, ge=2, description="Keyframes optimized by local bundle adjustment")
     ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
     triangulation_neighbours: int = Field(6, ge=1, description="Covisible keyframes searched for new map points")

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.features import Features
-from fusionkit.plugins.orb_tracker.matching import match_brute_force
+from fusionkit.plugins.orb_tracker.matching import match_pairs
 from fusionkit.plugins.orb_tracker.optimize import triangulate
 
 __all__ = ["InitResult", "match_for_init", "reconstruct", "score_models"]
@@ -48,7 +48,8 @@ def match_for_init(ref: Features, cur: Features, window_px: float = 100.0) -> tu
         return z, z
     d2 = ((ref.un[:, None, :] - cur.un[None, :, :]) ** 2).sum(-1)
     mask = (d2 < window_px**2) & (np.abs(ref.octave[:, None] - cur.octave[None, :]) <= 1)
-    return match_brute_force(ref.desc, cur.desc, ratio=0.9, max_dist=50, mask=mask)
+    qi, ti = np.nonzero(mask)
+    return match_pairs(ref.desc, cur.desc, qi, ti, ratio=0.9, max_dist=50)
 
 
 def _homography_errors(H: Arr, x1: Arr, x2: Arr) -> tuple[Arr, Arr]:

@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from fusionkit.core.frames import inv_se3
 from fusionkit.plugins.orb_tracker.camera import CameraModel
-from fusionkit.plugins.orb_tracker.matching import TH_LOW, match_brute_force, match_windowed
+from fusionkit.plugins.orb_tracker.matching import TH_LOW, match_pairs, match_windowed
 from fusionkit.plugins.orb_tracker.optimize import CHI2_2DOF, BAProblem, project_points, solve_local_ba, triangulate
 from fusionkit.plugins.orb_tracker.slam_map import Keyframe, SlamMap
 
@@ -137,11 +137,23 @@ class LocalMapper:
     def pending(self) -> int:
         return self._queue.qsize()
 
-    def insert(self, kf: Keyframe) -> None:
-        """Queue a keyframe (tracking calls this; never blocks)."""
+    def insert(self, kf: Keyframe, *, interrupt_ba: bool = False) -> None:
+        """Queue a keyframe (tracking calls this; never blocks).  ``interrupt_ba`` stops a running BA."""
         self._busy.set()
-        self._abort.set()  # a running BA stops early: the new keyframe matters more
+        if interrupt_ba:
+            self._abort.set()
         self._queue.put(kf)
+
+    def wait_idle(self, timeout_s: float | None = None) -> bool:
+        """Block until the queue is empty and no keyframe is being processed; False on timeout."""
+        t_end = None if timeout_s is None else time.perf_counter() + timeout_s
+        while not self.idle():
+            if self._thread is None or not self._thread.is_alive():
+                return self.idle()
+            if t_end is not None and time.perf_counter() > t_end:
+                return False
+            time.sleep(0.002)
+        return True
 
     def process_pending(self) -> None:
         """Inline mode: handle every queued keyframe now."""
@@ -229,16 +241,19 @@ class LocalMapper:
             tx = np.array([[0, -t21[2], t21[1]], [t21[2], 0, -t21[0]], [-t21[1], t21[0], 0]])
             Kinv = np.linalg.inv(K)
             F21 = Kinv.T @ tx @ R21 @ Kinv
-            u1 = np.hstack([kf.feats.un[free1], np.ones((len(free1), 1))])
-            u2 = np.hstack([other.feats.un[free2], np.ones((len(free2), 1))])
-            lines = u1 @ F21.T  # epipolar lines in the other image, one per query
-            num = (lines @ u2.T) ** 2
-            den = (lines[:, :2] ** 2).sum(1, keepdims=True)
+            u1 = np.hstack([kf.feats.un[free1], np.ones((len(free1), 1))]).astype(np.float32)
+            u2 = np.hstack([other.feats.un[free2], np.ones((len(free2), 1))]).astype(np.float32)
+            lines = u1 @ F21.T.astype(np.float32)  # epipolar lines in the other image, one per query
+            lines /= np.maximum(np.linalg.norm(lines[:, :2], axis=1, keepdims=True), 1e-12)
+            dist = lines @ u2.T  # signed point-line distances, pixels
             sig2 = self.level_sigma2[np.minimum(other.feats.octave[free2], len(self.level_sigma2) - 1)]
-            mask = num / np.maximum(den, 1e-12) < 3.84 * sig2[None, :]
-            mask &= np.abs(kf.feats.octave[free1][:, None] - other.feats.octave[free2][None, :]) <= 1
-            qi, ti = match_brute_force(kf.feats.desc[free1], other.feats.desc[free2], ratio=0.7,
-                                       max_dist=TH_LOW, mask=mask)
+            mask = dist * dist < (3.84 * sig2).astype(np.float32)[None, :]
+            o1 = kf.feats.octave[free1].astype(np.int8)
+            o2 = other.feats.octave[free2].astype(np.int8)
+            mask &= np.abs(o1[:, None] - o2[None, :]) <= 1
+            pq, pt = np.nonzero(mask)
+            qi, ti = match_pairs(kf.feats.desc[free1], other.feats.desc[free2], pq, pt, ratio=0.7,
+                                 max_dist=TH_LOW)
             if len(qi) == 0:
                 continue
             i1, i2 = free1[qi], free2[ti]

@@ -13,7 +13,15 @@ from scipy.spatial import cKDTree
 
 from fusionkit.plugins.orb_tracker.features import Features, hamming
 
-__all__ = ["TH_HIGH", "TH_LOW", "match_brute_force", "match_windowed", "orientation_consistent", "unique_best"]
+__all__ = [
+    "TH_HIGH",
+    "TH_LOW",
+    "match_brute_force",
+    "match_pairs",
+    "match_windowed",
+    "orientation_consistent",
+    "unique_best",
+]
 
 TH_LOW = 50
 TH_HIGH = 100
@@ -83,6 +91,33 @@ def match_windowed(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Feat
     q = np.flatnonzero(ok)
     t = idx_c[q, order[q, 0]]
     q, t, _ = unique_best(q, t, best[q])
+    return q, t
+
+
+def match_pairs(desc_q: NDArray[np.uint8], desc_t: NDArray[np.uint8], qi: IntArr, ti: IntArr, *,
+                ratio: float = 0.75, max_dist: int = TH_LOW) -> tuple[IntArr, IntArr]:
+    """Best match per query among the candidate pairs ``(qi[k], ti[k])`` (a sparse mask), ratio-tested.
+
+    Cheaper than a masked brute force when few pairs are allowed: only those distances are computed.
+    """
+    empty = np.zeros(0, dtype=np.intp)
+    if len(qi) == 0:
+        return empty, empty
+    d = hamming(desc_q[qi], desc_t[ti])
+    order = np.lexsort((d, qi))
+    qs, ts, ds = qi[order], ti[order], d[order]
+    first = np.ones(len(qs), dtype=bool)
+    first[1:] = qs[1:] != qs[:-1]
+    starts = np.flatnonzero(first)
+    has_second = np.zeros(len(starts), dtype=bool)
+    nxt = starts + 1
+    has_second[nxt < len(qs)] = ~first[nxt[nxt < len(qs)]]
+    second = np.full(len(starts), 10_000, dtype=np.int64)
+    second[has_second] = ds[nxt[has_second]]
+    best = ds[starts]
+    ok = (best <= max_dist) & (best < ratio * second)
+    q, t, dd = qs[starts[ok]], ts[starts[ok]], best[ok]
+    q, t, _ = unique_best(q, t, dd)
     return q, t
 
 

@@ -214,6 +214,13 @@ def solve_local_ba_scipy(prob: BAProblem, K: Arr, *, max_nfev: int = 15,
     return poses, pts, ok
 
 
+def _segment_sum(index: NDArray[np.intp], values: Arr, n: int) -> Arr:
+    """Rows of ``values`` summed by ``index`` into ``n`` rows (a sparse product: fast, unlike np.add.at)."""
+    m = len(index)
+    A = csr_matrix((np.ones(m), (index, np.arange(m))), shape=(n, m))
+    return np.asarray(A @ values.reshape(m, -1))
+
+
 def _huber(e2: Arr, delta: float) -> tuple[Arr, Arr]:
     """Huber cost of whitened squared errors and its IRLS weight."""
     e = np.sqrt(e2)
@@ -290,35 +297,31 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
         Jx[:, 2, 3], Jx[:, 2, 4] = Xc[:, 1], -Xc[:, 0]
         Jc = Jpi @ Jx  # (m, 2, 6)
         Jp = Jpi @ poses[okf, :3, :3]  # (m, 2, 3)
-        wJc = Jc * w[:, None, None]
-        wJp = Jp * w[:, None, None]
-        U = np.zeros((nf, 6, 6))
-        np.add.at(U, s_obs[has_c], np.einsum("mki,mkj->mij", wJc[has_c], Jc[has_c]))
-        gc = np.zeros((nf, 6))
-        np.add.at(gc, s_obs[has_c], np.einsum("mki,mk->mi", wJc[has_c], r[has_c]))
-        V = np.zeros((n_pt, 3, 3))
-        np.add.at(V, opt, np.einsum("mki,mkj->mij", wJp, Jp))
-        gp = np.zeros((n_pt, 3))
-        np.add.at(gp, opt, np.einsum("mki,mk->mi", wJp, r))
-        W = np.einsum("mki,mkj->mij", wJc, Jp)  # (m, 6, 3), rows without a free pose unused
+        wJcT = (Jc * w[:, None, None]).transpose(0, 2, 1)  # (m, 6, 2)
+        wJpT = (Jp * w[:, None, None]).transpose(0, 2, 1)  # (m, 3, 2)
+        hc = np.flatnonzero(has_c)
+        U = _segment_sum(s_obs[hc], (wJcT[hc] @ Jc[hc]).reshape(len(hc), 36), nf).reshape(nf, 6, 6)
+        gc = _segment_sum(s_obs[hc], (wJcT[hc] @ r[hc, :, None])[:, :, 0], nf)
+        V = _segment_sum(opt, (wJpT @ Jp).reshape(len(r), 9), n_pt).reshape(n_pt, 3, 3)
+        gp = _segment_sum(opt, (wJpT @ r[:, :, None])[:, :, 0], n_pt)
+        W = wJcT @ Jp  # (m, 6, 3), rows without a free pose unused
         while True:
             Vd = V + (lam * np.einsum("nii->ni", V) + 1e-9)[:, :, None] * np.eye(3)
             Vinv = np.linalg.inv(Vd)
             if nf:
                 Ud = U + (lam * np.einsum("nii->ni", U) + 1e-9)[:, :, None] * np.eye(6)
-                Y = np.einsum("mij,mjk->mik", W, Vinv[opt])  # (m, 6, 3)
-                S = np.zeros((nf, nf, 6, 6))
-                S[np.arange(nf), np.arange(nf)] = Ud
-                np.add.at(S, (s_obs[pa], s_obs[pb]), -np.einsum("mij,mkj->mik", Y[pa], W[pb]))
-                b = -gc.copy()
-                np.add.at(b, s_obs[has_c], np.einsum("mij,mj->mi", Y[has_c], gp[opt[has_c]]))
+                Y = W @ Vinv[opt]  # (m, 6, 3)
+                blocks = (Y[pa] @ W[pb].transpose(0, 2, 1)).reshape(len(pa), 36)
+                S = -_segment_sum(s_obs[pa] * nf + s_obs[pb], blocks, nf * nf).reshape(nf, nf, 6, 6)
+                S[np.arange(nf), np.arange(nf)] += Ud
+                b = -gc + _segment_sum(s_obs[hc], (Y[hc] @ gp[opt[hc], :, None])[:, :, 0], nf)
                 S2 = S.transpose(0, 2, 1, 3).reshape(6 * nf, 6 * nf)
                 try:
                     dc = np.linalg.solve(S2, b.ravel()).reshape(nf, 6)
                 except np.linalg.LinAlgError:
                     dc = np.zeros((nf, 6))
-                rhs = -gp.copy()
-                np.add.at(rhs, opt[has_c], -np.einsum("mij,mi->mj", W[has_c], dc[s_obs[has_c]]))
+                WtDc = (W[hc].transpose(0, 2, 1) @ dc[s_obs[hc], :, None])[:, :, 0]
+                rhs = -gp - _segment_sum(opt[hc], WtDc, n_pt)
             else:
                 dc = np.zeros((0, 6))
                 rhs = -gp

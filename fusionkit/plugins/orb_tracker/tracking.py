@@ -376,13 +376,18 @@ class Tracker:
         if self.frames_since_kf < self.cfg.keyframe_min_frames:
             return False
         ref_tracked = self.map.tracked_points(self.ref_kf, 2)
-        idle = self.mapper.idle() or not self.mapper.threaded
+        idle = self.mapper.idle() or not self.mapper.threaded or self.cfg.mapping_max_lag_keyframes == 0
         c1 = self.frames_since_kf >= self.cfg.keyframe_max_frames or idle
         c2 = self.n_inliers < self.cfg.keyframe_ratio * ref_tracked and self.n_inliers > 15
         weak = self.n_inliers < 2 * self.cfg.min_tracked
-        return bool((c1 and c2) or weak) and self.mapper.pending() < 2
+        lag_ok = self.mapper.pending() <= max(self.cfg.mapping_max_lag_keyframes, 1) - 1 or not self.mapper.threaded
+        return bool((c1 and c2) or weak) and (lag_ok or self.cfg.mapping_max_lag_keyframes == 0)
 
     def _insert_keyframe(self, frame: Frame) -> None:
+        if self.mapper.threaded and self.cfg.mapping_max_lag_keyframes == 0 and not self.mapper.idle():
+            with self.task("wait_for_mapping"):
+                self.mapper.wait_idle()
+            self._count("waited_for_mapping")
         kf = Keyframe(self.map.new_keyframe_id(), frame.t_ns, frame.T_c_w.copy(), frame.feats,
                       frame.point_ids.copy())
         self.mapper.insert(kf)
