@@ -190,7 +190,8 @@ def make_motion(pattern: str, mode: Mode = "walk", *, seconds: float = 30.0, sti
         raise ConfigError(f"seconds must be > 0 and still_s >= 0, got {seconds!r} and {still_s!r}")
     P = params or PatternParams()
     rng = np.random.default_rng(seed)
-    t = np.arange(0.0, seconds + 2.0 / knot_hz, 1.0 / knot_hz)
+    # knots a little past the end (blur and interpolation look ahead), at least 10 for the quintic spline
+    t = np.arange(0.0, max(seconds + 2.0 / knot_hz, 10.0 / knot_hz), 1.0 / knot_hz)
     u = np.maximum(t - still_s, 0.0)                 # time since the start of the motion
     ramp = _smoothstep(u / P.ramp_s)
     walk = mode == "walk"
