@@ -12,7 +12,9 @@ Samples are buffered into batches of ``batch_samples`` and integrated together b
   clipped, but the attitude (velocity) variance is inflated by (range * dt)^2, since the true value
   could be anything beyond it;
 * ``attitude_source: ins`` without an orientation on the samples: an InputError if none of the
-  calibration window has one, later samples without one hold the last (``ins_orientation_missing``).
+  calibration window has one, later samples without one hold the last (``ins_orientation_missing``);
+* no usable sample among the first ``init_static_samples`` (e.g. an accelerometer-only recording,
+  whose gyro is NaN): an InputError.
 
 Before calibration has finished, poses at the origin with status ``initializing`` are emitted, so
 the output has no gap.
@@ -75,6 +77,7 @@ class ImuDeadReckoning:
         self._t_last: int | None = None   # last accepted sample
         self._q_last: np.ndarray | None = None
         self._t_prev_batch: int | None = None  # last sample handed to the integrator
+        self._bad_at_start = 0
         self._pending: list[Record] = []       # controls stamped after the integrated state
         self._n = 0                        # samples seen (accepted), for decimation
         self._warned: set[str] = set()
@@ -112,6 +115,11 @@ class ImuDeadReckoning:
         if not (np.shape(w) == (3,) and np.shape(f) == (3,) and np.all(np.isfinite(w)) and np.all(np.isfinite(f))):
             self._count_warn("nonfinite_samples", f"skipping IMU samples with NaN, infinite or missing values "
                                                   f"(t_ns={t})")
+            self._bad_at_start += 1
+            if self._t_first is None and self._bad_at_start >= self.c.init_static_samples:
+                raise InputError(f"{self.name}: the first {self._bad_at_start} IMU samples have NaN, infinite or "
+                                 "missing gyro/accelerometer values (an accelerometer-only recording?); dead "
+                                 "reckoning needs both")
             return
         if self._t_first is None:
             self._t_first = t

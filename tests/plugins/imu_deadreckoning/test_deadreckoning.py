@@ -257,6 +257,12 @@ def test_ins_attitude_is_used_and_missing_orientation_is_an_error() -> None:
     assert np.allclose(yaw_of(poses[-1].quat_xyzw), 0.7)
 
 
+def test_an_accelerometer_only_stream_is_a_clear_error() -> None:
+    t_ns, _, f = _still(200)
+    with pytest.raises(InputError, match="accelerometer-only"):
+        run_node(t_ns, np.full((200, 3), np.nan), f)
+
+
 def test_initializing_poses_fill_the_start() -> None:
     t_ns, g, f = _still(300)
     poses, _, _ = run_node(t_ns, g, f, output_decimation=10)
