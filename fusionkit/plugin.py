@@ -61,6 +61,7 @@ BUILTIN_PLUGINS: Mapping[str, str] = {
     "hud_overlay": "fusionkit.plugins.hud_overlay",
     "pedometer": "fusionkit.plugins.pedometer",
     "gps": "fusionkit.plugins.gps",
+    "orb_tracker": "fusionkit.plugins.orb_tracker",
 }
 
 _DIST = "fusionkit"
