@@ -174,6 +174,173 @@ def _jump_profile(tau: F64, height: float) -> F64:
     return z
 
 
+@dataclass
+class _Clock:
+    """The sampling of one pattern: knot times, time since the motion started, its smooth ramp."""
+
+    t: F64
+    u: F64
+    ramp: F64
+    seconds: float
+    still_s: float
+    speed_m_s: float
+    walk: bool
+    P: PatternParams
+    rng: np.random.Generator
+
+
+@dataclass
+class _Track:
+    """Body position, ZYX Euler angles and arc length ``s`` walked, at the knot times."""
+
+    x: F64
+    y: F64
+    z: F64
+    yaw: F64
+    pitch: F64
+    roll: F64
+    s: F64
+
+    @staticmethod
+    def still(c: _Clock) -> _Track:
+        zero = np.zeros_like(c.t)
+        return _Track(zero.copy(), zero.copy(), zero.copy(), zero.copy(), zero.copy(), zero.copy(),
+                      c.speed_m_s * _cumtrapz(c.ramp, c.t))
+
+
+def _base_static(c: _Clock) -> _Track:
+    return _Track.still(c)
+
+
+def _base_linear(c: _Clock) -> _Track:
+    tr = _Track.still(c)
+    A = c.P.linear_half_m
+    if c.walk:  # a walker turns round at each end
+        def build() -> _Turtle:
+            return _Turtle(-A, 0.0, 0.0).line(2 * A).arc(0.3, np.pi).line(2 * A).arc(0.3, np.pi)
+        tr.x, tr.y, tr.yaw = _follow(build, tr.s)
+    else:       # a cart is pushed and pulled
+        tr.x = -A * np.cos(tr.s / A)
+    return tr
+
+
+def _base_rotation(c: _Clock) -> _Track:
+    tr = _Track.still(c)
+    tr.x = -0.5 + 1.0 * _smoothstep(c.u / 2.5)
+    tr.yaw = c.P.turn_rate_rad_s * _cumtrapz(_smoothstep((c.u - 3.0) / c.P.ramp_s), c.t)
+    tr.s = tr.x - tr.x[0]
+    return tr
+
+
+def _base_square(ccw: bool) -> Callable[[_Clock], _Track]:
+    def base(c: _Clock) -> _Track:
+        tr = _Track.still(c)
+        tr.x, tr.y, tr.yaw = _follow(lambda: _square(c.P.square_side_m, ccw), tr.s)
+        return tr
+    return base
+
+
+def _circle(c: _Clock) -> _Turtle:
+    R = c.P.circle_diameter_m / 2
+    return _Turtle(0.0, -R, 0.0).arc(R, 2 * np.pi)
+
+
+def _base_circle(facing_in: bool) -> Callable[[_Clock], _Track]:
+    def base(c: _Clock) -> _Track:
+        tr = _Track.still(c)
+        tr.x, tr.y, tr.yaw = _follow(lambda: _circle(c), tr.s)
+        tr.yaw = tr.yaw + (np.pi / 2 if facing_in else -np.pi / 2)
+        return tr
+    return base
+
+
+def _base_erratic(c: _Clock) -> _Track:
+    def wander(amp: float, fmin: float, fmax: float, n: int = 3) -> F64:
+        f = c.rng.uniform(fmin, fmax, n)
+        ph = c.rng.uniform(0, 2 * np.pi, n)
+        a = c.rng.uniform(0.5, 1.0, n)
+        a = amp * a / a.sum()
+        return c.ramp * sum(ai * (np.sin(2 * np.pi * fi * c.u + pi) - np.sin(pi))
+                            for ai, fi, pi in zip(a, f, ph, strict=True))
+    tr = _Track.still(c)
+    tr.x, tr.y = wander(1.5, 0.05, 0.25), wander(1.5, 0.05, 0.25)
+    tr.yaw, tr.pitch, tr.roll = wander(1.6, 0.15, 0.7), wander(0.35, 0.2, 0.9), wander(0.25, 0.2, 0.9)
+    tr.s = _cumtrapz(np.hypot(np.gradient(tr.x, c.t), np.gradient(tr.y, c.t)), c.t)
+    return tr
+
+
+def _base_head_turns(c: _Clock) -> _Track:
+    tr = _Track.still(c)
+    tr.s = 0.4 * _cumtrapz(c.ramp, c.t)  # a slow walk round the circle
+    tr.x, tr.y, tr.yaw = _follow(lambda: _circle(c), tr.s)
+    period, dur = 2.5, 0.55
+    prof = _head_turn_profile(np.linspace(0, 1, 2001))
+    amp = c.P.head_turn_peak_rad_s / np.max(np.abs(np.gradient(prof, dur / 2000)))
+    for k in range(int(c.seconds / period) + 1):
+        t0 = c.still_s + c.P.ramp_s + k * period
+        tr.yaw = tr.yaw + amp * (1 if k % 2 == 0 else -1) * _head_turn_profile((c.t - t0) / dur)
+    return tr
+
+
+def _base_jumping(c: _Clock) -> _Track:
+    tr = _Track.still(c)
+    tr.s = np.zeros_like(c.t)
+    period = 2.2
+    for k in range(int(c.seconds / period) + 1):
+        t0 = c.still_s + 0.5 + k * period
+        m = (c.t >= t0) & (c.t < t0 + period)
+        tr.z[m] += _jump_profile(c.t[m] - t0, c.P.jump_height_m)
+    return tr
+
+
+def _base_trail(c: _Clock) -> _Track:
+    tr = _Track.still(c)
+    L = c.P.trail_length_m
+    tr.x, tr.y, tr.yaw = _follow(lambda: _Turtle(0.0, -1.0, 0.0).line(L).arc(1.0, np.pi).line(L).arc(1.0, np.pi),
+                                 tr.s)
+    return tr
+
+
+_BASES: dict[str, Callable[[_Clock], _Track]] = {
+    "static": _base_static, "linear": _base_linear, "rotation": _base_rotation,
+    "square_cw": _base_square(False), "square_ccw": _base_square(True),
+    "circle_in": _base_circle(True), "circle_out": _base_circle(False), "erratic": _base_erratic,
+    "head_turns": _base_head_turns, "jumping": _base_jumping, "trail": _base_trail,
+}
+
+
+def _add_gait(tr: _Track, c: _Clock, pattern: str, moving: F64, ph: F64) -> None:
+    """Walking: bob and heel strikes at the step rate, sway at half of it, nodding, looking around."""
+    t, u, fs = c.t, c.u, c.P.step_hz
+    tr.z += moving * c.P.bob_m * np.sin(2 * np.pi * fs * t + ph[0])
+    strikes = (np.arange(0, c.seconds * fs + 2) - ph[0] / (2 * np.pi) - 0.25) / fs  # at the bob's low points
+    tr.z -= moving * 0.003 * _bump(t, strikes[strikes > c.still_s], 0.03)
+    lat = moving * 0.02 * np.sin(np.pi * fs * t + ph[1])
+    tr.x += -np.sin(tr.yaw) * lat
+    tr.y += np.cos(tr.yaw) * lat
+    tr.pitch += moving * 0.03 * np.sin(2 * np.pi * fs * t + ph[2])
+    tr.roll += moving * 0.02 * np.sin(np.pi * fs * t + ph[3])
+    look = _smoothstep(u / c.P.ramp_s)
+    if pattern not in ("rotation", "head_turns", "jumping", "erratic"):
+        tr.yaw += look * 0.2 * np.sin(2 * np.pi * 0.17 * u + ph[4]) - look * 0.2 * np.sin(ph[4])
+    if pattern in ("static", "jumping"):  # standing: postural sway
+        tr.x += look * 0.006 * np.sin(2 * np.pi * 0.3 * u)
+        tr.y += look * 0.004 * np.sin(2 * np.pi * 0.21 * u + 1.0)
+
+
+def _add_jolts(tr: _Track, c: _Clock, moving: F64) -> None:
+    """A cart: millimetre bumps (floor joints) at random times while it rolls."""
+    n_jolts = c.rng.poisson(0.8 * c.seconds)
+    when = np.sort(c.rng.uniform(min(c.still_s, c.seconds), c.seconds, n_jolts))
+    sizes = c.rng.uniform(-1, 1, n_jolts)
+    jolt = np.zeros_like(c.t)
+    for centre, a in zip(when, sizes, strict=True):
+        jolt += a * _bump(c.t, np.array([centre]), 0.025)
+    tr.z += moving * 0.0015 * jolt
+    tr.roll += moving * 0.004 * jolt
+    tr.pitch += moving * 0.002 * np.roll(jolt, 3)
+
+
 def make_motion(pattern: str, mode: Mode = "walk", *, seconds: float = 30.0, still_s: float = 3.0,
                 seed: int = 0, params: PatternParams | None = None, knot_hz: float = 100.0,
                 ground: Callable[[F64, F64], NDArray[np.floating]] | None = None) -> Motion:
@@ -189,108 +356,22 @@ def make_motion(pattern: str, mode: Mode = "walk", *, seconds: float = 30.0, sti
     if seconds <= 0 or still_s < 0:
         raise ConfigError(f"seconds must be > 0 and still_s >= 0, got {seconds!r} and {still_s!r}")
     P = params or PatternParams()
-    rng = np.random.default_rng(seed)
     # knots a little past the end (blur and interpolation look ahead), at least 10 for the quintic spline
     t = np.arange(0.0, max(seconds + 2.0 / knot_hz, 10.0 / knot_hz), 1.0 / knot_hz)
-    u = np.maximum(t - still_s, 0.0)                 # time since the start of the motion
-    ramp = _smoothstep(u / P.ramp_s)
+    u = np.maximum(t - still_s, 0.0)  # time since the start of the motion
     walk = mode == "walk"
-    v = P.walk_speed_m_s if walk else P.cart_speed_m_s
-    s = v * _cumtrapz(ramp, t)                       # arc length walked so far
-    x = np.zeros_like(t)
-    y = np.zeros_like(t)
-    z = np.zeros_like(t)
-    yaw = np.zeros_like(t)
-    pitch = np.zeros_like(t)
-    roll = np.zeros_like(t)
-    R = P.circle_diameter_m / 2
-
-    if pattern == "linear":
-        A = P.linear_half_m
-        if walk:
-            def build() -> _Turtle:
-                return _Turtle(-A, 0.0, 0.0).line(2 * A).arc(0.3, np.pi).line(2 * A).arc(0.3, np.pi)
-            x, y, yaw = _follow(build, s)
-        else:
-            x = -A * np.cos(s / A)
-    elif pattern == "rotation":
-        move = _smoothstep(u / 2.5)
-        x = -0.5 + 1.0 * move
-        yaw = P.turn_rate_rad_s * _cumtrapz(_smoothstep((u - 3.0) / P.ramp_s), t)
-        s = x - x[0]
-    elif pattern in ("square_cw", "square_ccw"):
-        x, y, yaw = _follow(lambda: _square(P.square_side_m, pattern == "square_ccw"), s)
-    elif pattern in ("circle_in", "circle_out"):
-        x, y, yaw = _follow(lambda: _Turtle(0.0, -R, 0.0).arc(R, 2 * np.pi), s)
-        yaw = yaw + (np.pi / 2 if pattern == "circle_in" else -np.pi / 2)
-    elif pattern == "erratic":
-        def wander(amp: float, fmin: float, fmax: float, n: int = 3) -> F64:
-            f = rng.uniform(fmin, fmax, n)
-            ph = rng.uniform(0, 2 * np.pi, n)
-            a = rng.uniform(0.5, 1.0, n)
-            a = amp * a / a.sum()
-            return ramp * sum(ai * (np.sin(2 * np.pi * fi * u + pi) - np.sin(pi))
-                              for ai, fi, pi in zip(a, f, ph, strict=True))
-        x, y = wander(1.5, 0.05, 0.25), wander(1.5, 0.05, 0.25)
-        yaw, pitch, roll = wander(1.6, 0.15, 0.7), wander(0.35, 0.2, 0.9), wander(0.25, 0.2, 0.9)
-        s = _cumtrapz(np.hypot(np.gradient(x, t), np.gradient(y, t)), t)
-    elif pattern == "head_turns":
-        slow = 0.4
-        s = slow * _cumtrapz(ramp, t)
-        x, y, yaw = _follow(lambda: _Turtle(0.0, -R, 0.0).arc(R, 2 * np.pi), s)
-        period = 2.5
-        dur = 0.55
-        prof = _head_turn_profile(np.linspace(0, 1, 2001))
-        peak = np.max(np.abs(np.gradient(prof, dur / 2000)))
-        amp = P.head_turn_peak_rad_s / peak
-        for k in range(int(seconds / period) + 1):
-            t0 = still_s + P.ramp_s + k * period
-            yaw = yaw + amp * (1 if k % 2 == 0 else -1) * _head_turn_profile((t - t0) / dur)
-    elif pattern == "jumping":
-        period = 2.2
-        s = np.zeros_like(t)
-        for k in range(int(seconds / period) + 1):
-            t0 = still_s + 0.5 + k * period
-            m = (t >= t0) & (t < t0 + period)
-            z[m] += _jump_profile(t[m] - t0, P.jump_height_m)
-    elif pattern == "trail":
-        L = P.trail_length_m
-        x, y, yaw = _follow(lambda: _Turtle(0.0, -1.0, 0.0).line(L).arc(1.0, np.pi).line(L).arc(1.0, np.pi), s)
-
-    # what the mode adds: gait or cart jolts, scaled by how fast the base moves
-    speed = np.gradient(s, t)
-    moving = np.clip(speed / max(v, 1e-6), 0.0, 1.0) if pattern not in ("static", "jumping") else 0 * t
-    ph = rng.uniform(0, 2 * np.pi, 6)
-    fs = P.step_hz
+    c = _Clock(t, u, _smoothstep(u / P.ramp_s), seconds, still_s,
+               P.walk_speed_m_s if walk else P.cart_speed_m_s, walk, P, np.random.default_rng(seed))
+    tr = _BASES[pattern](c)
+    # what the mode adds, scaled by how fast the base moves
+    moving = (np.clip(np.gradient(tr.s, t) / max(c.speed_m_s, 1e-6), 0.0, 1.0)
+              if pattern not in ("static", "jumping") else np.zeros_like(t))
+    ph = c.rng.uniform(0, 2 * np.pi, 6)
     if walk:
-        # heel strikes at the low points of the bob; lateral sway at half the step rate
-        z += moving * P.bob_m * np.sin(2 * np.pi * fs * t + ph[0])
-        strikes = (np.arange(0, seconds * fs + 2) - ph[0] / (2 * np.pi) - 0.25) / fs
-        z -= moving * 0.003 * _bump(t, strikes[strikes > still_s], 0.03)
-        lat = moving * 0.02 * np.sin(np.pi * fs * t + ph[1])
-        x += -np.sin(yaw) * lat
-        y += np.cos(yaw) * lat
-        pitch += moving * 0.03 * np.sin(2 * np.pi * fs * t + ph[2])
-        roll += moving * 0.02 * np.sin(np.pi * fs * t + ph[3])
-        look = _smoothstep(u / P.ramp_s)
-        if pattern not in ("rotation", "head_turns", "jumping", "erratic"):
-            yaw += look * 0.2 * np.sin(2 * np.pi * 0.17 * u + ph[4]) - look * 0.2 * np.sin(ph[4])
-        if pattern in ("static", "jumping"):
-            sway = _smoothstep(u / P.ramp_s)
-            x += sway * 0.006 * np.sin(2 * np.pi * 0.3 * u)
-            y += sway * 0.004 * np.sin(2 * np.pi * 0.21 * u + 1.0)
-        height = P.walk_height_m
+        _add_gait(tr, c, pattern, moving, ph)
     else:
-        n_jolts = rng.poisson(0.8 * seconds)
-        when = np.sort(rng.uniform(min(still_s, seconds), seconds, n_jolts))
-        sizes = rng.uniform(-1, 1, n_jolts)
-        jolt = np.zeros_like(t)
-        for c, a in zip(when, sizes, strict=True):
-            jolt += a * _bump(t, np.array([c]), 0.025)
-        z += moving * 0.0015 * jolt
-        roll += moving * 0.004 * jolt
-        pitch += moving * 0.002 * np.roll(jolt, 3)
-        height = P.cart_height_m
-    z += height + (ground(x, y) if ground is not None else 0.0)
-    rot = Rotation.from_euler("ZYX", np.stack([yaw, pitch, roll], axis=1))
-    return Motion.from_knots(t, np.stack([x, y, z], axis=1), rot)
+        _add_jolts(tr, c, moving)
+    height = P.walk_height_m if walk else P.cart_height_m
+    tr.z += height + (ground(tr.x, tr.y) if ground is not None else 0.0)
+    rot = Rotation.from_euler("ZYX", np.stack([tr.yaw, tr.pitch, tr.roll], axis=1))
+    return Motion.from_knots(t, np.stack([tr.x, tr.y, tr.z], axis=1), rot)
