@@ -15,7 +15,7 @@ next and from one run to the next: ``id = depth << 48 | kx << 32 | ky << 16 | kz
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +49,15 @@ class VoxelLevel:
     block_start: I64
     block_stop: I64
     block_has_leaf: NDArray[np.bool_]
+    own_depth: NDArray[np.int8] = field(init=False, repr=False)
+    has_coarse: bool = field(init=False, repr=False)
+    all_leaves: bool = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        own = (self.ids >> 48).astype(np.int8)
+        object.__setattr__(self, "own_depth", own)
+        object.__setattr__(self, "has_coarse", bool(np.any(own != self.depth)))
+        object.__setattr__(self, "all_leaves", bool(self.is_leaf.all()))
 
     def __len__(self) -> int:
         return int(self.ids.shape[0])

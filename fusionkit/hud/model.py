@@ -298,30 +298,35 @@ class HudModel:
         out: list[tuple[Any, ...]] = []
         E = self._refine_m
         coarsest = len(self.pyramid.levels) - 1
+        near, rng = disp.near_m, self.settings.map_range_m
         for li in np.unique(lvi).tolist():
             lv = self.pyramid.levels[li]
             b = blk[lvi == li]
             idx = _gather(lv.block_start[b], lv.block_stop[b])
-            dv = lv.ids[idx] >> 48
-            if li != coarsest:  # a leaf coarser than this cut is drawn at its own level
-                own = dv == lv.depth
-                idx, dv = idx[own], dv[own]
+            inner = li != coarsest
+            if inner and lv.has_coarse:  # a leaf coarser than this cut is drawn at its own level
+                idx = idx[lv.own_depth[idx] == lv.depth]
+            # cheapest tests first, each on what the previous one kept
             pc = lv.centers_m[idx] @ R.T + t
+            front = pc[:, 2] > near
+            idx, pc = idx[front], pc[front]
             d = np.sqrt(np.einsum("ij,ij->i", pc, pc))
             # drawn where a refining traversal stops: the parent is refined, the voxel is not (or is a leaf)
-            sel = (pc[:, 2] > disp.near_m) & (d <= self.settings.map_range_m)
-            sel &= lv.is_leaf[idx] | (d >= E[dv])
-            if li != coarsest:
-                pp = lv.parent_centers_m[idx] @ R.T + t
-                sel &= np.sqrt(np.einsum("ij,ij->i", pp, pp)) < E[np.maximum(dv - 1, 0)]
+            sel = d <= rng
+            if not lv.all_leaves:
+                sel &= lv.is_leaf[idx] | (d >= E[lv.own_depth[idx]])
             idx, pc, d = idx[sel], pc[sel], d[sel]
+            if inner:
+                pp = lv.parent_centers_m[idx] @ R.T + t
+                sel = np.sqrt(np.einsum("ij,ij->i", pp, pp)) < E[lv.own_depth[idx] - 1]
+                idx, pc, d = idx[sel], pc[sel], d[sel]
             size_px = f * lv.sizes_m[idx] / pc[:, 2]
             uv = disp.project(pc)
             vis = disp.in_image(uv, size_px / 2.0)
             idx = idx[vis]
             ids = lv.ids[idx]
-            out.append((ids, uv[vis], d[vis], size_px[vis], np.zeros(len(idx), np.int8),
-                        (ids >> 48).astype(np.int8), np.full(len(idx), float(self.settings.voxel_priority))))
+            out.append((ids, uv[vis], d[vis], size_px[vis], np.zeros(len(idx), np.int8), lv.own_depth[idx],
+                        np.full(len(idx), float(self.settings.voxel_priority))))
         if not out:
             return _EMPTY
         return tuple(np.concatenate([o[i] for o in out]) for i in range(7))
