@@ -37,6 +37,23 @@ class CameraModel:
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
         return cls(K, cfg.model, np.asarray(cfg.distortion, dtype=float))
 
+    @classmethod
+    def from_calibration(cls, cam: object) -> CameraModel:
+        """From a :class:`fusionkit.io.calibration.CameraModel` (EuRoC, Kalibr, KITTI readers)."""
+        K = np.array([[cam.fx, 0.0, cam.cx], [0.0, cam.fy, cam.cy], [0.0, 0.0, 1.0]])  # type: ignore[attr-defined]
+        dist_model = getattr(cam, "distortion_model", "none")
+        coeffs = np.asarray(getattr(cam, "distortion", ()), dtype=float)
+        if dist_model == "equidistant":
+            return cls(K, "fisheye", coeffs)
+        if dist_model == "radtan" and len(coeffs) > 5:
+            raise ValueError(f"radtan with {len(coeffs)} coefficients is not supported (4 or 5)")
+        return cls(K, "pinhole", coeffs if dist_model == "radtan" else np.zeros(0))
+
+    def config(self) -> dict[str, object]:
+        """The ``camera`` section of an orb_tracker configuration describing this model."""
+        return {"model": self.model, "intrinsics": [self.fx, self.fy, float(self.K[0, 2]), float(self.K[1, 2])],
+                "distortion": [float(x) for x in self.distortion]}
+
     @property
     def fx(self) -> float:
         return float(self.K[0, 0])
