@@ -93,6 +93,12 @@ def _node_centers(keys_d: I64, depth: I64 | int, res: float) -> F64:
     return (lo + (half[..., None] if shift.ndim else half)) * res
 
 
+def _unique(a: I64) -> I64:
+    """Sorted unique values of a 1-D int64 array (a sort: here much faster than np.unique's hashing)."""
+    s = np.sort(a)
+    return s[np.r_[True, s[1:] != s[:-1]]] if len(s) else s
+
+
 def _unpack(packed: I64) -> I64:
     return np.stack([(packed >> 32) & 0xFFFF, (packed >> 16) & 0xFFFF, packed & 0xFFFF], axis=1)
 
@@ -100,8 +106,8 @@ def _unpack(packed: I64) -> I64:
 def _level(depth: int, keys16: I64, leaf_depth: I64, res: float, block_shift: int) -> VoxelLevel:
     fine = leaf_depth >= depth
     # finer leaves merge into their depth-`depth` ancestor; coarser (pruned) leaves stay themselves
-    packed = np.unique(_pack(0, keys16[fine] >> (TREE_DEPTH - depth)))  # 1-D unique: far faster than axis=0
-    exact = np.unique(_pack(0, keys16[leaf_depth == depth] >> (TREE_DEPTH - depth)))
+    packed = _unique(_pack(0, keys16[fine] >> (TREE_DEPTH - depth)))
+    exact = _unique(_pack(0, keys16[leaf_depth == depth] >> (TREE_DEPTH - depth)))
     k_fine = _unpack(packed)
     coarse_d = leaf_depth[~fine]
     k_coarse = keys16[~fine] >> (TREE_DEPTH - coarse_d)[:, None]
