@@ -112,6 +112,11 @@ class FusionConfig(StrictModel):
     zupt: ZuptConfig = Field(default_factory=ZuptConfig, description="Zero-velocity updates")
     sources: dict[str, SourceConfig] = Field(default_factory=dict, description="Input port (pose_*, gps_*, "
                                              "twist_*) -> how it is fused")
+    map_session_in: str | None = Field(None, description="A map session (map_session.json of an earlier run): "
+                                       "a tracker map it knows (same frame_id) is taken with its stored tie "
+                                       "and scale, and the output moves into that run's world")
+    map_session_out: bool = Field(True, description="Write the visual maps' ties and scales to "
+                                                    "DIR/map_session.json at the end of a run with a run directory")
     max_lag_s: float = Field(0.5, ge=0, description="Measurements up to this much older than the newest IMU "
                                                     "sample are applied at their own time (buffer and replay), s")
     output_decimation: int = Field(10, ge=1, description="Emit odom and map poses every this many IMU samples")

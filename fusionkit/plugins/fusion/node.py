@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -19,6 +20,7 @@ from fusionkit.core.filters.measurements import (
     VelocityMeasurement,
     VisualPoseMeasurement,
 )
+from fusionkit.core.mapstore import MapSession, MapTie, load_session, save_session
 from fusionkit.core.node import NodeContext
 from fusionkit.core.state import State, imu_state_layout
 from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, Record, TwistEstimate
@@ -71,6 +73,8 @@ class _VisualMap:
     block: str
     origin: F
     window: deque[tuple[int, F]]
+    keyframes: list[F] = field(default_factory=list)  #: raw tracker positions, every 10th pose
+    n: int = 0
 
 
 class FusionEkf:
@@ -112,6 +116,9 @@ class FusionEkf:
         self._warned: set[str] = set()
         self._rejections: dict[str, int] = {}
         self._avg: deque[tuple[F, F]] = deque(maxlen=config.imu_average_samples)
+        self._session_in: MapSession | None = None
+        if config.map_session_in is not None:
+            self._session_in = load_session(config.map_session_in)  # InputError names file and key
         self._n_imu = 0
         self._still = _Stillness(config.zupt.window, config.zupt.accel_std_m_s2, config.zupt.gyro_rad_s)
         self._still_count = 0
@@ -329,15 +336,27 @@ class FusionEkf:
                 self._warn_once("vmaps", "more visual maps than max_visual_maps=%d; poses of %r ignored",
                                 self.c.max_visual_maps, rec.frame_id)
                 return None
-            vm = self._vmaps[rec.frame_id] = _VisualMap(f"vmap{len(self._vmaps)}", z[0].copy(), deque())
+            known = self._session_in.tie(rec.frame_id) if self._session_in is not None else None
+            origin = np.zeros(3) if known is not None else z[0].copy()
+            vm = self._vmaps[rec.frame_id] = _VisualMap(f"vmap{len(self._vmaps)}", origin, deque())
             self.ctx.count("visual_maps")
-            self.ctx.log.info("visual map %r tied to the world as %s at t_ns=%d", rec.frame_id, vm.block, rec.t_ns)
             model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
-            z0 = (np.zeros(3), z[1])
-            m = Measurement(port, model, z0, self._noise(src, model, rec.covariance, "pose"), None)
-            m.on_apply = self._map_initializer(vm.block, T, src)
+            if known is not None:
+                self.ctx.count("visual_maps_from_session")
+                self.ctx.log.info("visual map %r known from the session: output moves into its world", rec.frame_id)
+                m = Measurement(port, model, z, self._noise(src, model, rec.covariance, "pose"), None)
+                m.on_apply = self._map_from_session(vm.block, known, T)
+            else:
+                self.ctx.log.info("visual map %r tied to the world as %s at t_ns=%d", rec.frame_id, vm.block,
+                                  rec.t_ns)
+                m = Measurement(port, model, (np.zeros(3), z[1]), self._noise(src, model, rec.covariance, "pose"),
+                                None)
+                m.on_apply = self._map_initializer(vm.block, T, src)
             m.init_only = True
             return rec.t_ns, m
+        vm.n += 1
+        if vm.n % 10 == 0:
+            vm.keyframes.append(z[0].copy())
         z_rel = (z[0] - vm.origin, z[1])
         self._visual_still(vm, rec.t_ns, z_rel[0], src)
         model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
@@ -387,6 +406,56 @@ class FusionEkf:
 
         return apply
 
+    def _map_from_session(self, block: str, tie: MapTie, T: F) -> Any:
+        """A map known from an earlier run: move the whole estimate into that run's world (a yaw and a
+        translation: both worlds are gravity aligned), then take the stored tie and scale."""
+        l, R_is = T[:3, 3], T[:3, :3]
+        lay = self.layout
+
+        def apply(flt: Filter, z: tuple[F, F]) -> None:
+            x = flt.x.copy()
+            R_old = tie.R_world_map @ z[1] @ R_is.T
+            p_old = tie.to_world(z[0]) - R_old @ l
+            D = R_old @ x["R"].T
+            psi = float(np.arctan2(D[1, 0], D[0, 0]))
+            Rz = np.array([[np.cos(psi), -np.sin(psi), 0.0], [np.sin(psi), np.cos(psi), 0.0], [0.0, 0.0, 1.0]])
+            t = p_old - Rz @ x["p"]
+            J = np.eye(lay.size)
+            for b in lay:
+                if b.kind == "pose":
+                    x[b.name] = (Rz @ x[b.name][0] + t, Rz @ x[b.name][1])
+                    J[lay.slice(b.name).start:lay.slice(b.name).start + 3,
+                      lay.slice(b.name).start:lay.slice(b.name).start + 3] = Rz
+            x["p"] = Rz @ x["p"] + t
+            x["v"] = Rz @ x["v"]
+            x["R"] = Rz @ x["R"]
+            for name in ("p", "v"):
+                sl = lay.slice(name)
+                J[sl, sl] = Rz
+            P = J @ flt.P @ J.T
+            x[block] = (tie.p_world_map, tie.R_world_map)
+            x["scale"] = [tie.scale]
+            idx = lay.indices([block, "scale"])
+            P[idx, :] = 0.0
+            P[:, idx] = 0.0
+            P[np.ix_(idx, idx)] = tie.covariance
+            flt.x, flt.P = x, P
+
+        return apply
+
+    def _session(self) -> MapSession:
+        """The ties of this run's visual maps (in each tracker map's own frame, not the anchored one)."""
+        assert self.engine is not None
+        x, P, lay = self.engine.flt.x, self.engine.flt.P, self.layout
+        out = MapSession(self.c.map_frame)
+        for fid, vm in self._vmaps.items():
+            p_wv, R_wv = x[vm.block]
+            s = float(x["scale"][0])
+            idx = lay.indices([vm.block, "scale"])
+            out.maps[fid] = MapTie(fid, p_wv - R_wv @ vm.origin / s, R_wv.copy(), s, P[np.ix_(idx, idx)].copy(),
+                                   np.array(vm.keyframes).reshape(-1, 3))
+        return out
+
     # -- outputs ------------------------------------------------------------------------------------
     def _check_timeouts(self, t_ns: int) -> None:
         for port, src in self.c.sources.items():
@@ -427,3 +496,7 @@ class FusionEkf:
         self.ctx.count("replays", st.replayed)
         self.ctx.log.info("end: scale %.5f visual units per m, ba %s, bg %s", float(x["scale"][0]),
                           np.round(x["ba"], 4), np.round(x["bg"], 5))
+        if self.c.map_session_out and self.ctx.output_dir is not None and self._vmaps:
+            path = Path(self.ctx.output_dir) / "map_session.json"
+            save_session(path, self._session())
+            self.ctx.log.info("map session written to %s", path)

@@ -3,6 +3,8 @@ continuity, and the visual scale on a simulated helmet walk."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -152,3 +154,56 @@ def test_ukf_node_matches_ekf_node_on_a_short_walk() -> None:
         assert node.engine is not None
         ends.append(node.engine.flt.x["p"].copy())
     assert np.linalg.norm(ends[0] - ends[1]) < 5e-3
+
+
+def _walk_run(out_dir: object, yaw_env: float, session_in: str | None) -> tuple[list[PoseEstimate], np.ndarray,
+                                                                                   NodeContext]:
+    """A helmet walk placed in the environment with yaw ``yaw_env``; the tracker's map is the environment."""
+    from scipy.spatial.transform import Rotation
+
+    mo = helmet_walk(10.0, still_s=2.0)
+    Rz = Rotation.from_euler("z", yaw_env)
+    offset = np.array([1.0, 2.0, 0.0])
+    out: list[tuple[str, Record]] = []
+    ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)), output_dir=out_dir)  # type: ignore[arg-type]
+    cfg = FusionConfig.model_validate({
+        "max_visual_maps": 1, "map_session_in": session_in,
+        "init": {"static_samples": 200, "scale": 1.0, "scale_std": 1.0},
+        "sources": {"pose_vis": {"model": "visual_pose", "measures": ["x", "y", "z", "roll", "pitch", "yaw"],
+                                 "position_std_m": 0.005, "rotation_std_rad": 0.005}}})
+    node = FusionEkf("fusion", cfg, ctx)
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 10.0, 0.005)
+    gy, sf = mo.gyro(t), mo.specific_force(t)
+    env = []
+    for i, ti in enumerate(t):
+        tn = round(ti * 1e9)
+        p_env = Rz.apply(mo.position(ti).reshape(3)) + offset
+        env.append(p_env)
+        if i % 10 == 0 and i:
+            q = (Rz * mo.rotation(ti)).as_quat().reshape(4)
+            node.process("pose_vis", PoseEstimate(tn, 0.37 * p_env + rng.normal(scale=0.005, size=3), q, "vm", "imu"))
+        node.process("imu", ImuSample(tn, gy[i], sf[i]))
+    node.close()
+    maps = [rec for port, rec in out if port == "map" and isinstance(rec, PoseEstimate)]
+    return maps, np.array(env), ctx
+
+
+def test_map_session_saved_and_relocalized_in_a_later_run(tmp_path: Path) -> None:
+    from fusionkit.core.mapstore import load_session
+
+    _walk_run(tmp_path / "run1", 0.0, None)
+    session = load_session(tmp_path / "run1" / "map_session.json")
+    tie = session.maps["vm"]
+    assert abs(tie.scale / 0.37 - 1) < 0.02
+    # run 2 walks the same place turned by 1 rad: its own start defines another world, the known map
+    # must move its output into run 1's world
+    maps, env, ctx = _walk_run(tmp_path / "run2", 1.0, str(tmp_path / "run1" / "map_session.json"))
+    assert ctx.counters["visual_maps_from_session"] == 1
+    t_out = np.array([m.t_ns for m in maps]) * 1e-9
+    k = np.round(t_out / 0.005).astype(int)
+    expected = tie.to_world(0.37 * env[k])
+    got = np.array([m.p_m for m in maps])
+    late = t_out > 3.0
+    # measured 0.046 m (2.9 m without the session)
+    assert np.sqrt(np.mean(np.sum((got[late] - expected[late]) ** 2, axis=1))) < 0.08
