@@ -67,7 +67,7 @@ def _sensor_yaml(sensor_type: str, comment: str, T: NDArray[np.float64], extra: 
             f"# Sensor extrinsics wrt. the body-frame.\n{_t_bs(T)}\n{body}")
 
 
-def _write_csv(path: Path, header: str, t_ns: NDArray[np.int64], cols: Sequence[NDArray[np.float64]],
+def _write_csv(path: Path, header: str, t_ns: NDArray[np.int64], cols: Sequence[NDArray[Any]],
                digits: int = 17) -> None:
     """``t_ns,v1,...`` rows; ``digits`` significant digits (17 round-trips a double exactly)."""
     data = np.column_stack([np.asarray(c, float).reshape(len(t_ns), -1) for c in cols])

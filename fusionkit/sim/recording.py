@@ -185,7 +185,7 @@ class Recording:
         d = self.laser
         assert d is not None
         for k in range(len(d.t_ns)):
-            yield LaserScan(int(d.t_ns[k]), d.angle_min_rad, d.angle_increment_rad, d.ranges_m[k],
+            yield LaserScan(int(d.t_ns[k]), d.angle_min_rad, d.angle_increment_rad, d.ranges_m[k].astype(float),
                             d.range_min_m, d.range_max_m, "scan0")
 
     def _rec_gps(self) -> Iterator[Record]:

@@ -151,12 +151,12 @@ def simulate_mocap(motion: Motion, t_ns: I64, rng: np.random.Generator, *, jitte
 
 @dataclass(frozen=True)
 class LaserData:
-    """Planar scans: ``ranges_m`` (scans, beams); ``inf`` where nothing is within range."""
+    """Planar scans: ``ranges_m`` (scans, beams; float32); ``inf`` where nothing is within range."""
 
     t_ns: I64
     angle_min_rad: float
     angle_increment_rad: float
-    ranges_m: F64
+    ranges_m: NDArray[np.float32]
     range_min_m: float
     range_max_m: float
 
@@ -174,7 +174,7 @@ def simulate_laser(motion: Motion, scene: SceneLike, t_ns: I64, rng: np.random.G
     d_laser = np.stack([np.cos(ang), np.sin(ang), np.zeros_like(ang)], axis=1)
     R_wb = motion.rotation(t)
     p_wb = motion.position(t).reshape(len(t), 3)
-    out = np.empty((len(t), beams))
+    out = np.empty((len(t), beams), np.float32)  # float32: 4 bytes a beam for long recordings
     for k in range(len(t)):
         R_wl = R_wb[k].as_matrix() @ T_body_laser[:3, :3]
         o = p_wb[k] + R_wb[k].apply(T_body_laser[:3, 3])
