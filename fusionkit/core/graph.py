@@ -129,7 +129,7 @@ def build_graph(cfg: PipelineConfig, registry: Any) -> Graph:
         cls = info.cls
         conf = validate_params(cls.Config, nd.params, source=source, prefix=["nodes", nname, "params"],
                                located=located)
-        
+
         def frame_error(key: str, m: str, nname: str = nname) -> Exception:
             return err(["nodes", nname, "params", key], m)
 
