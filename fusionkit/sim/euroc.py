@@ -58,6 +58,8 @@ def _yaml_value(v: Any) -> str:
     """A value as EuRoC's files write it: bare words, numbers, flow lists."""
     if isinstance(v, str) and v.replace("-", "").replace("_", "").isalnum():
         return v
+    if isinstance(v, float) and v.is_integer():
+        return str(int(v))  # EuRoC writes "rate_hz: 200"
     return json.dumps(v)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -88,3 +89,22 @@ def test_bad_settings_are_one_line_config_errors(kwargs: dict[str, object], matc
     with pytest.raises(ConfigError, match=match) as exc:
         simulate(**{"seconds": 1.0, **kwargs})  # type: ignore[arg-type]
     assert "\n" not in str(exc.value)
+
+
+def test_headers_and_sensor_yaml_keys_are_the_real_euroc_ones(tmp_path: Path,
+                                                             shared_data: Callable[[str], Path]) -> None:
+    from fusionkit.io.calibration import load_yaml_file
+
+    real = shared_data("euroc_v101_micro") / "mav0"
+    rec = simulate("room", "static", seconds=0.5, seed=0, **SMALL)
+    ours = write_euroc(rec, tmp_path / "r") / "mav0"
+    for f in ("imu0/data.csv", "cam0/data.csv"):
+        assert (ours / f).read_text().splitlines()[0] == (real / f).read_text().splitlines()[0]
+    gt = shared_data("evo_test_data") / "V102_groundtruth.csv"
+    assert ((ours / "state_groundtruth_estimate0/data.csv").read_text().splitlines()[0]
+            == gt.read_text().splitlines()[0])
+    for sensor in ("cam0", "imu0"):
+        mine, theirs = load_yaml_file(ours / sensor / "sensor.yaml"), load_yaml_file(real / sensor / "sensor.yaml")
+        assert set(theirs) - {"comment"} <= set(mine)
+        assert type(mine["rate_hz"]) is type(theirs["rate_hz"])
+        assert (ours / sensor / "sensor.yaml").read_text().startswith("%YAML:1.0\n")
