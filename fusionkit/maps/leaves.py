@@ -21,18 +21,14 @@ KEY_OFFSET = 1 << 15
 
 @dataclass(frozen=True)
 class LeafArrays:
-    """Every leaf of a tree: centre (N, 3) in metres, depth (N,), log-odds (N,), and the tree's facts."""
+    """Every leaf of a tree: centre (N, 3) in metres, depth (N,), occupied (N,) as OctoMap decides it
+    (``isNodeOccupied``), and optionally the log-odds (N,)."""
 
     centers_m: NDArray[np.float64]
     depth: NDArray[np.int8]
-    log_odds: NDArray[np.float32]
+    occupied: NDArray[np.bool_]
     resolution_m: float
-    occupancy_threshold_log: float
-
-    @property
-    def occupied(self) -> NDArray[np.bool_]:
-        """Occupied as OctoMap decides it: log-odds at or above the threshold."""
-        return self.log_odds >= self.occupancy_threshold_log
+    log_odds: NDArray[np.float32] | None = None
 
     @property
     def size_m(self) -> NDArray[np.float64]:
@@ -47,19 +43,27 @@ class LeafArrays:
         return int(self.depth.shape[0])
 
 
-def extract_leaves(tree: Any) -> LeafArrays:
-    """Read centre, depth and log-odds of every leaf of a ``pyoctomap.OcTree``."""
+def extract_leaves(tree: Any, *, with_log_odds: bool = False) -> LeafArrays:
+    """Read centre, depth and occupancy of every leaf of a ``pyoctomap.OcTree``.
+
+    ``with_log_odds`` also reads each leaf's log-odds value (about three times slower through the
+    bindings, so the HUD does without it).
+    """
     n = int(tree.getNumLeafNodes())
     centers = np.empty((n, 3), dtype=np.float64)
     depth = np.empty(n, dtype=np.int8)
-    log_odds = np.empty(n, dtype=np.float32)
+    occupied = np.empty(n, dtype=bool)
+    log_odds = np.empty(n, dtype=np.float32) if with_log_odds else None
+    is_occupied = tree.isNodeOccupied
     i = 0
     for leaf in tree.begin_leafs():
         if i == n:  # the iterator and the count disagree only for a corrupt tree; keep what is counted
             break
         centers[i] = leaf.getCoordinate()
         depth[i] = leaf.getDepth()
-        log_odds[i] = leaf.current_node.getLogOdds()
+        occupied[i] = is_occupied(leaf)
+        if log_odds is not None:
+            log_odds[i] = leaf.current_node.getLogOdds()
         i += 1
-    return LeafArrays(centers[:i], depth[:i], log_odds[:i], float(tree.getResolution()),
-                      float(tree.getOccupancyThresLog()))
+    return LeafArrays(centers[:i], depth[:i], occupied[:i], float(tree.getResolution()),
+                      None if log_odds is None else log_odds[:i])

@@ -39,8 +39,9 @@ def test_geb079_counts_match_source_and_header(geb079: Path) -> None:
     assert (st.num_nodes, st.num_leaves) == (GEB079["num_nodes"], GEB079["num_leaves"])
     assert (st.occupied_leaves, st.free_leaves) == (GEB079["occupied"], GEB079["free"])
     # a second, independent count from our numpy leaf arrays (log-odds against the threshold)
-    leaves = extract_leaves(tree)
-    assert len(leaves) == st.num_leaves
+    leaves = extract_leaves(tree, with_log_odds=True)
+    assert len(leaves) == st.num_leaves and leaves.log_odds is not None
+    assert int((leaves.log_odds >= tree.getOccupancyThresLog()).sum()) == st.occupied_leaves
     assert int(leaves.occupied.sum()) == st.occupied_leaves
     assert st.metric_min_m == pytest.approx((-8.00, -7.52, -0.32), abs=1e-4)
     assert st.metric_max_m == pytest.approx((30.96, 7.44, 2.80), abs=1e-4)
@@ -55,14 +56,16 @@ def test_geb079_write_and_read_again(geb079: Path, tmp_path: Path, suffix: str) 
     after = map_stats(again)
     assert after == before
     # the same occupied voxels, not just the same counts
-    a, b = extract_leaves(tree), extract_leaves(again)
+    a, b = extract_leaves(tree, with_log_odds=True), extract_leaves(again, with_log_odds=True)
     ka = np.unique(a.keys()[a.occupied], axis=0)
     kb = np.unique(b.keys()[b.occupied], axis=0)
     assert np.array_equal(ka, kb)
     if suffix == ".bt":  # the binary format is canonical: OctoMap writes the same bytes back
         assert out.read_bytes() == geb079.read_bytes()
     else:  # .ot keeps the log-odds values exactly
+        assert a.log_odds is not None and b.log_odds is not None
         assert np.array_equal(np.sort(a.log_odds), np.sort(b.log_odds))
+        assert np.array_equal(a.occupied, a.log_odds >= tree.getOccupancyThresLog())
 
 
 def test_params_applied_and_clamped() -> None:
