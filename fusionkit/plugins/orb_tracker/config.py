@@ -92,4 +92,4 @@ class OrbTrackerConfig(StrictModel):
     # --- output
     world_frame: FrameId = Field("map", description="Frame the poses are expressed in (the first keyframe's "
                                                     "camera, in the map's arbitrary scale)")
-    camera_frame: FrameId = Field("cam0_optical", description="Frame whose pose is reported")
+    camera_frame: FrameId = Field("cam0", description="Frame whose pose is reported")
