@@ -11,7 +11,7 @@ Topics (header stamps = sample times; frame ids as in :mod:`fusionkit.sim.record
 ``/gps/fix``              sensor_msgs/NavSatFix       GPS fixes (trail)
 ``/vicon/helmet``         geometry_msgs/PoseStamped   mocap marker body in the y-up mocap world
 ``/groundtruth/pose``     geometry_msgs/PoseStamped   exact body pose in ``world``
-``/tf_static``            tf2_msgs/TFMessage          ``base_link`` -> every sensor frame
+``/tf_static``            tf2_msgs/TFMessage          ``base_link`` -> every sensor, ``world`` -> ``mocap``
 ========================  ==========================  ==========================================
 
 The bag is written beside its destination and moved into place when complete.
@@ -193,6 +193,12 @@ def _tf_static(rec: Recording, m: _Msgs) -> Any:
         tfs.append(T["geometry_msgs/msg/TransformStamped"](
             header=m.header(t0, "base_link"), child_frame_id=child,
             transform=T["geometry_msgs/msg/Transform"](translation=m.vec(E[:3, 3]), rotation=m.quat(q))))
+    if rec.mocap is not None:  # where the y-up mocap world sits in the world
+        E = rec.mocap.T_world_mocap
+        tfs.append(T["geometry_msgs/msg/TransformStamped"](
+            header=m.header(t0, "world"), child_frame_id="mocap",
+            transform=T["geometry_msgs/msg/Transform"](translation=m.vec(E[:3, 3]),
+                                                        rotation=m.quat(Rotation.from_matrix(E[:3, :3]).as_quat()))))
     return T["tf2_msgs/msg/TFMessage"](transforms=tfs)
 
 

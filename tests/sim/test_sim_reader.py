@@ -63,3 +63,14 @@ def test_a_pipeline_runs_on_a_simulated_room(tmp_path: Path) -> None:
                  tmp_path, progress=False)
     traj = read_tum(tmp_path / "trajectory.tum")
     assert len(traj) > 50
+
+
+def test_mocap_world_is_in_the_frames_and_maps_mocap_poses_onto_truth() -> None:
+    r = SyntheticReader("synthetic:room?seconds=2&camera.enabled=false&mocap.jitter_m=0&mocap.jitter_rad=0",
+                        SyntheticConfig())
+    frames = {(p, c): T for p, c, T in r.frames()}
+    T_world_mocap, T_body_marker = frames[("world", "mocap")], frames[("base_link", "vicon0")]
+    mocap = list(r.iter_stream("mocap"))[50]
+    truth = {x.t_ns: x for x in r.iter_stream("truth")}[mocap.t_ns]
+    assert isinstance(mocap, PoseEstimate) and isinstance(truth, PoseEstimate)
+    assert np.allclose(T_world_mocap @ mocap.matrix(), truth.matrix() @ T_body_marker, atol=1e-9)

@@ -70,7 +70,11 @@ class SimSource:
         return t0, t0 + round(self.rec.config.seconds * 1e9)
 
     def frames(self) -> list[tuple[str, str, Any]]:
-        return [("base_link", child, T) for child, T in self.rec.extrinsics.items()]
+        """The helmet's extrinsics, and where the (y-up) mocap world sits in the world."""
+        out: list[tuple[str, str, Any]] = [("base_link", child, T) for child, T in self.rec.extrinsics.items()]
+        if self.rec.mocap is not None:
+            out.append(("world", "mocap", self.rec.mocap.T_world_mocap))
+        return out
 
     def iter_stream(self, name: str) -> Iterator[Record]:
         if name not in self._names:
