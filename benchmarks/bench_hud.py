@@ -91,6 +91,21 @@ def naive_update(centers: np.ndarray, sizes: np.ndarray, display: DisplayModel,
     return idx
 
 
+def side_by_side(hud: HudModel, centers: np.ndarray, sizes: np.ndarray, display: DisplayModel,
+                 ps: list[np.ndarray], rounds: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """Per-pose times (ms, best of ``rounds``) of ours and of the naive update, on the same poses in
+    the same run: each round walks the poses with ours, then with the naive update, so neither
+    evicts the other's data from the caches between two of its own updates (as in a running HUD)."""
+    po = np.full(len(ps), np.inf)
+    pn = np.full(len(ps), np.inf)
+    for _ in range(rounds):
+        for i, T in enumerate(ps):
+            po[i] = min(po[i], timed(lambda T=T: hud.update(T)))
+        for i, T in enumerate(ps):
+            pn[i] = min(pn[i], timed(lambda T=T: naive_update(centers, sizes, display, T)))
+    return po * 1e3, pn * 1e3
+
+
 def timed(fn: Callable[[], object], repeats: int = 1) -> float:
     best = float("inf")
     for _ in range(repeats):
@@ -140,18 +155,14 @@ def bench_hud() -> None:
         drawn.append(len(up.items))
     occ = leaves.occupied
     centers, sizes = leaves.centers_m[occ], leaves.size_m[occ]
-    # side by side: each of the first 30 poses runs ours, then the naive update, back to back
-    pair_ours, pair_naive = [], []
-    for T in ps[:30]:
-        pair_ours.append(timed(lambda T=T: hud.update(T)))
-        pair_naive.append(timed(lambda T=T: naive_update(centers, sizes, display, T)))
+    po, pn = side_by_side(hud, centers, sizes, display, ps[:30])
     ours_ms = np.array(ours) * 1e3
-    po, pn = np.array(pair_ours) * 1e3, np.array(pair_naive) * 1e3
     print(f"HUD update ({len(ps)} poses, budget {BUDGET}, {np.mean(drawn):.0f} items drawn on average):")
     print(f"  ours : median {np.median(ours_ms):6.2f} ms, p95 {np.percentile(ours_ms, 95):6.2f} ms, "
           f"max {ours_ms.max():6.2f} ms")
-    print(f"  side by side on 30 poses: ours median {np.median(po):.2f} ms, naive (every occupied leaf projected) "
-          f"median {np.median(pn):.2f} ms; naive / ours = {np.median(pn / po):.1f}x (median of per-pose ratios)")
+    print(f"  side by side on 30 poses (best of 3 rounds each): ours median {np.median(po):.2f} ms, naive (every "
+          f"occupied leaf projected) median {np.median(pn):.2f} ms; naive / ours = {np.median(pn / po):.1f}x "
+          f"(median of per-pose ratios)")
 
 
 def bench_geb079() -> None:
@@ -171,13 +182,11 @@ def bench_geb079() -> None:
     rng = np.random.default_rng(2)
     occ = leaves.occupied
     centers, sizes = leaves.centers_m[occ], leaves.size_m[occ]
-    po, pn = [], []
+    ps = []
     for _ in range(30):
         R = Rotation.from_euler("ZY", [rng.uniform(-np.pi, np.pi), rng.uniform(-0.2, 0.2)]).as_matrix()
-        T = se3(R @ R_BODY_OPTICAL, [rng.uniform(-6, 29), rng.uniform(-6, 6), 1.2])
-        po.append(timed(lambda T=T: hud.update(T)))
-        pn.append(timed(lambda T=T: naive_update(centers, sizes, display, T)))
-    po_ms, pn_ms = np.array(po) * 1e3, np.array(pn) * 1e3
+        ps.append(se3(R @ R_BODY_OPTICAL, [rng.uniform(-6, 29), rng.uniform(-6, 6), 1.2]))
+    po_ms, pn_ms = side_by_side(hud, centers, sizes, display, ps)
     print(f"geb079.bt ({len(leaves)} leaves, {int(occ.sum())} occupied): load + pyramid {t_load:.2f} s; update "
           f"median {np.median(po_ms):.2f} ms (p95 {np.percentile(po_ms, 95):.2f}), naive median {np.median(pn_ms):.2f} "
           f"ms; naive / ours = {np.median(pn_ms / po_ms):.1f}x (30 poses inside the building)")
