@@ -168,3 +168,32 @@ def test_simulated_walk_fixes_pass_the_gate_and_injected_jumps_do_not() -> None:
     got = np.array([p.p_m for p in out])
     truth = np.array([gps.enu_true_m[i] for i, t in enumerate(gps.t_ns) if int(t) in emitted])
     assert np.sqrt(np.mean(np.sum((got - truth)[:, :2] ** 2, axis=1))) < 3 * sig
+
+
+def test_real_husky_bag_fixes_pass_and_wheel_odometry_is_staked_to_enu(shared_data) -> None:
+    # robot_localization's test1.bag: a Husky in a parking lot, NavSatFix at 2.5 Hz (SBAS) and wheel odometry
+    from fusionkit.plugins.rosbag.config import RosbagConfig
+    from fusionkit.plugins.rosbag.reader import RosbagReader
+
+    bag = shared_data("robot_localization_bags") / "test1.bag"
+    reader = RosbagReader(str(bag), RosbagConfig.model_validate(
+        {"topics": {"fix": "/fix", "odom": "/husky_velocity_controller/odom"}}))
+    fixes = list(reader.iter_stream("fix"))
+    odom = list(reader.iter_stream("odom"))
+    reader.close()
+    assert len(fixes) == 989
+    out, counters, node, ctx = run(fixes, odom=odom, align_min_travel_m=20.0)
+    assert len(out) == len(fixes) and "rejected_outliers" not in counters  # a real receiver's honest track
+    assert node.alignment is not None and node.alignment.rms_m < 3.0
+    # the heading between odometry and ENU over the whole 395 s drive, fitted afterwards
+    t_o = np.array([o.t_ns for o in odom])
+    P = np.array([o.p_m for o in odom])
+    t_f = np.array([p.t_ns for p in out])
+    E = np.array([p.p_m for p in out])
+    m = (t_f >= t_o[0]) & (t_f <= t_o[-1])
+    full = align_odom_to_enu(np.stack([np.interp(t_f[m], t_o, P[:, i]) for i in range(3)], axis=1), E[m])
+    assert abs(np.angle(np.exp(1j * (node.alignment.yaw_rad - full.yaw_rad)))) < np.radians(5.0)
+    assert ctx.tree.has_frame("odom")
+    # a stricter status requirement (GBAS) ignores every SBAS fix
+    _, strict, _, _ = run(fixes, min_status=2)
+    assert strict["no_fix"] == len(fixes)
