@@ -333,3 +333,31 @@ def test_corrections_cost_little_on_an_exact_imu(pattern: str) -> None:
         m, t_ns, g, f = study_pattern(pattern, 27.0, seed=seed, **exact)
         _, err = drift(m, run_node(t_ns, g, f)[0])
         assert err.max() < 0.2
+
+
+def test_real_husky_imu_ins_attitude_and_our_filter_agree(shared_data) -> None:
+    # robot_localization's test1.bag: a Microstrain 3DM-GX2 at 30 Hz with its own EKF orientation,
+    # 395 s around a parking lot; read with the rosbag reader
+    from fusionkit.plugins.rosbag.config import RosbagConfig
+    from fusionkit.plugins.rosbag.reader import RosbagReader
+
+    bag = shared_data("robot_localization_bags") / "test1.bag"
+    reader = RosbagReader(str(bag), RosbagConfig.model_validate({"topics": {"imu": "/imu/data"}}))
+    imu = list(reader.iter_stream("imu"))
+    reader.close()
+    t_ns = np.array([s.t_ns for s in imu])
+    g = np.array([s.gyro_rad_s for s in imu])
+    f = np.array([s.accel_m_s2 for s in imu])
+    q = np.array([s.orientation_quat_xyzw for s in imu])
+
+    def tilt_vs_ins(poses):
+        ok = [p for p in poses if p.status == "ok"]
+        k = np.searchsorted(t_ns, [p.t_ns for p in ok])
+        up_e = Rotation.from_quat(np.array([p.quat_xyzw for p in ok])).inv().apply([0, 0, 1])
+        up_i = Rotation.from_quat(q[k]).inv().apply([0, 0, 1])
+        return np.degrees(np.arccos(np.clip((up_e * up_i).sum(axis=1), -1, 1)))
+
+    ins, _, _ = run_node(t_ns, g, f, q=list(q), attitude_source="ins")
+    assert tilt_vs_ins(ins).max() < 1e-6  # the INS attitude is passed through
+    ours, _, _ = run_node(t_ns, g, f, tilt_time_constant_s=10.0)
+    assert np.sqrt(np.mean(tilt_vs_ins(ours) ** 2)) < 1.0  # measured: 0.54 deg RMS over the drive
