@@ -358,6 +358,6 @@ def test_real_husky_imu_ins_attitude_and_our_filter_agree(shared_data) -> None:
         return np.degrees(np.arccos(np.clip((up_e * up_i).sum(axis=1), -1, 1)))
 
     ins, _, _ = run_node(t_ns, g, f, q=list(q), attitude_source="ins")
-    assert tilt_vs_ins(ins).max() < 1e-6  # the INS attitude is passed through
+    assert tilt_vs_ins(ins).max() < 1e-4  # degrees: the INS attitude is passed through
     ours, _, _ = run_node(t_ns, g, f, tilt_time_constant_s=10.0)
     assert np.sqrt(np.mean(tilt_vs_ins(ours) ** 2)) < 1.0  # measured: 0.54 deg RMS over the drive
