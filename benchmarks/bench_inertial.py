@@ -249,6 +249,52 @@ def accuracy(plot_path: str) -> None:
             print(f"EuRoC V1_01, {label}: tilt (roll+pitch) RMS {np.sqrt(np.mean(tilt**2)):.2f} deg, "
                   f"max {tilt.max():.2f} deg over {len(tilt)} truth states; yaw drift at the end "
                   f"{yaw[-1]:+.2f} deg, RMS {np.sqrt(np.mean(yaw**2)):.2f} deg")
+    bag = root / "robot_localization_bags" / "test1.bag"
+    if bag.exists():
+        from scipy.spatial.transform import Rotation
+
+        from fusionkit.core.types import PoseEstimate
+        from fusionkit.plugins.gps.config import GpsConfig
+        from fusionkit.plugins.gps.geo import align_odom_to_enu
+        from fusionkit.plugins.gps.node import GpsSource
+        from fusionkit.plugins.rosbag.config import RosbagConfig
+        from fusionkit.plugins.rosbag.reader import RosbagReader
+
+        reader = RosbagReader(str(bag), RosbagConfig.model_validate(
+            {"topics": {"imu": "/imu/data", "fix": "/fix", "odom": "/husky_velocity_controller/odom"}}))
+        imu = list(reader.iter_stream("imu"))
+        fixes = list(reader.iter_stream("fix"))
+        odom = list(reader.iter_stream("odom"))
+        reader.close()
+        t_i = np.array([r.t_ns for r in imu])
+        q_ins = np.array([r.orientation_quat_xyzw for r in imu])
+        poses = [p for p in dr_tests.run_node(t_i, np.array([r.gyro_rad_s for r in imu]),
+                                              np.array([r.accel_m_s2 for r in imu]),
+                                              tilt_time_constant_s=10.0)[0] if p.status == "ok"]
+        k = np.searchsorted(t_i, [p.t_ns for p in poses])
+        Re, Ri = Rotation.from_quat(np.array([p.quat_xyzw for p in poses])), Rotation.from_quat(q_ins[k])
+        tilt = np.degrees(np.arccos(np.clip((Re.inv().apply([0, 0, 1]) * Ri.inv().apply([0, 0, 1])).sum(1), -1, 1)))
+        M = Re * Ri.inv()
+        yaw = np.degrees((M[0].inv() * M).as_rotvec()[:, 2])
+        print(f"Husky test1.bag IMU (30 Hz, 395 s), our filter (tilt tau 10 s) vs the Microstrain's EKF: tilt RMS "
+              f"{np.sqrt(np.mean(tilt**2)):.2f} deg, max {tilt.max():.2f} deg; yaw difference at the end "
+              f"{yaw[-1]:+.1f} deg")
+        out: list[PoseEstimate] = []
+        ctx = NodeContext("gps", lambda port, rec: out.append(rec))  # type: ignore[arg-type]
+        gps = GpsSource("gps", GpsConfig(align_min_travel_m=20.0), ctx)
+        merged = sorted([(r.t_ns, 1, "fix", r) for r in fixes] + [(r.t_ns, 0, "odom", r) for r in odom],
+                        key=lambda x: (x[0], x[1]))
+        for _, _, port, rec in merged:
+            gps.process("gps" if port == "fix" else "odom", rec)
+        al = gps.alignment
+        t_o, P = np.array([o.t_ns for o in odom]), np.array([o.p_m for o in odom])
+        t_f, E = np.array([p.t_ns for p in out]), np.array([p.p_m for p in out])
+        m = (t_f >= t_o[0]) & (t_f <= t_o[-1])
+        full = align_odom_to_enu(np.stack([np.interp(t_f[m], t_o, P[:, i]) for i in range(3)], axis=1), E[m])
+        print(f"Husky test1.bag GPS: {len(out)} of {len(fixes)} fixes passed the gate, counters {ctx.counters}; "
+              f"odom->ENU after 20 m: yaw {np.degrees(al.yaw_rad) if al else float('nan'):.1f} deg, fit RMS "
+              f"{al.rms_m if al else float('nan'):.2f} m over {al.n if al else 0} fixes; whole drive: yaw "
+              f"{np.degrees(full.yaw_rad):.1f} deg, RMS {full.rms_m:.1f} m (wheel odometry drifts)")
     ox = root / "oxford_step_counter" / "validation"
     if ox.exists():
         errs = []
