@@ -14,6 +14,7 @@ from fusionkit.maps.octomap_io import (
     write_octree,
 )
 from fusionkit.maps.pointcloud import read_point_cloud, write_point_cloud
+from fusionkit.maps.records import PointCloud
 
 __all__ = [
     "EnuDatum",
@@ -21,6 +22,7 @@ __all__ = [
     "MapStats",
     "OccupancyParams",
     "OctoMapBuilder",
+    "PointCloud",
     "datum_path",
     "extract_leaves",
     "map_stats",

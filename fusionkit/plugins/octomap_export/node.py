@@ -18,17 +18,19 @@ from fusionkit.maps.builder import OctoMapBuilder, scan_points
 from fusionkit.maps.datum import EnuDatum, write_datum
 from fusionkit.maps.octomap_io import OccupancyParams, occupied_centers, write_octree
 from fusionkit.maps.pointcloud import write_point_cloud
+from fusionkit.maps.records import PointCloud
 from fusionkit.plugins.octomap_export.config import OctoMapExportConfig
 
 
 class OctoMapExport:
-    """Builds the OcTree as scans arrive (each placed by the poses around it); writes files on close."""
+    """Builds the OcTree as scans and clouds arrive (each placed by the poses around it, unless already in
+    the world frame); writes the files on close."""
 
     plugin_name: ClassVar[str] = "octomap_export"
     kind: ClassVar[str] = "sink"
     Config: ClassVar[type[OctoMapExportConfig]] = OctoMapExportConfig
-    inputs: ClassVar[dict[str, str]] = {"pose": "pose", "laser": "laser", "gps": "gps"}
-    optional_inputs: ClassVar[tuple[str, ...]] = ("laser", "gps")
+    inputs: ClassVar[dict[str, str]] = {"pose": "pose", "laser": "laser", "points": "points", "gps": "gps"}
+    optional_inputs: ClassVar[tuple[str, ...]] = ("laser", "points", "gps")
     outputs: ClassVar[dict[str, str]] = {}
 
     def __init__(self, name: str, config: OctoMapExportConfig, ctx: NodeContext) -> None:
@@ -40,7 +42,7 @@ class OctoMapExport:
             max_range_m=config.max_range_m)
         self._prev: PoseEstimate | None = None
         self._older: PoseEstimate | None = None
-        self._pending: deque[LaserScan] = deque()
+        self._pending: deque[LaserScan | PointCloud] = deque()
         self._n_scans = 0
         self._datum: EnuDatum | None = None
         if config.datum is not None:
@@ -64,6 +66,12 @@ class OctoMapExport:
             if (self._n_scans - 1) % self.c.scan_decimation == 0:
                 self._pending.append(record)
                 self._flush()
+        elif port == "points" and isinstance(record, PointCloud):
+            if record.frame_id == self.c.world_frame:  # already in the map's frame: no pose needed
+                self._insert_in_world(record, np.eye(4))
+            else:  # a sensor on the body: placed by the poses around it, like a scan
+                self._pending.append(record)
+                self._flush()
         elif port == "gps" and isinstance(record, GpsFix):
             self._gps(record)
         else:
@@ -82,36 +90,49 @@ class OctoMapExport:
         self._flush()
 
     def _flush(self) -> None:
-        """Insert every pending scan that lies between the last two poses."""
+        """Insert every pending scan or cloud that lies between the last two poses."""
         newer, older = self._prev, self._older
         if newer is None:
             return
         while self._pending and self._pending[0].t_ns <= newer.t_ns:
-            scan = self._pending.popleft()
-            exact = next((p for p in (newer, older) if p is not None and p.t_ns == scan.t_ns), None)
-            if exact is not None:  # a pose taken with the scan: no interpolation needed
-                self._insert(scan, exact.matrix(), exact.child_frame_id)
+            rec = self._pending.popleft()
+            exact = next((p for p in (newer, older) if p is not None and p.t_ns == rec.t_ns), None)
+            if exact is not None:  # a pose taken with the record: no interpolation needed
+                self._insert(rec, exact.matrix(), exact.child_frame_id)
                 continue
-            if older is None or scan.t_ns < older.t_ns:
-                self.ctx.count("scans_without_pose")
+            if older is None or rec.t_ns < older.t_ns:
+                self.ctx.count("records_without_pose")
                 continue
             if (newer.t_ns - older.t_ns) / 1e9 > self.c.max_pose_gap_s:
-                self.ctx.count("scans_in_pose_gap")
+                self.ctx.count("records_in_pose_gap")
                 continue
-            self._insert(scan, _interpolate(older, newer, scan.t_ns), newer.child_frame_id)
+            self._insert(rec, _interpolate(older, newer, rec.t_ns), newer.child_frame_id)
 
-    def _insert(self, scan: LaserScan, T_world_body: np.ndarray, body: str) -> None:
+    def _insert(self, rec: LaserScan | PointCloud, T_world_body: np.ndarray, body: str) -> None:
         try:
-            T_body_laser = self.ctx.tree.lookup(body, scan.frame_id)
+            T_body_sensor = self.ctx.tree.lookup(body, rec.frame_id)
         except GraphError:
-            self._warn("scans_unknown_frame", "%s: no transform from %r to the scan frame %r; scans skipped",
-                       self.ctx.name, body, scan.frame_id)
+            key = "scans_unknown_frame" if isinstance(rec, LaserScan) else "clouds_unknown_frame"
+            self._warn(key, "%s: no transform from %r to the sensor frame %r; its records are skipped",
+                       self.ctx.name, body, rec.frame_id)
             return
-        T = T_world_body @ T_body_laser
-        pts = scan_points(scan, max_range_m=self.c.max_range_m)
-        n = self.builder.insert_rays(pts @ T[:3, :3].T + T[:3, 3], T[:3, 3])
-        self.ctx.count("scans_inserted")
-        self.ctx.count("rays_inserted", n)
+        self._insert_in_world(rec, T_world_body @ T_body_sensor)
+
+    def _insert_in_world(self, rec: LaserScan | PointCloud, T: np.ndarray) -> None:
+        """Insert a scan or cloud whose frame sits at ``T`` (``T_world_sensor``)."""
+        R, t = T[:3, :3], T[:3, 3]
+        if isinstance(rec, LaserScan):
+            n = self.builder.insert_rays(scan_points(rec, max_range_m=self.c.max_range_m) @ R.T + t, t)
+            self.ctx.count("scans_inserted")
+            self.ctx.count("rays_inserted", n)
+            return
+        P = np.asarray(rec.points_m, dtype=float).reshape(-1, 3) @ R.T + t
+        if rec.origin_m is None:
+            n = self.builder.insert_points(P)
+        else:
+            n = self.builder.insert_rays(P, R @ np.asarray(rec.origin_m, dtype=float) + t)
+        self.ctx.count("clouds_inserted")
+        self.ctx.count("cloud_points_inserted", n)
 
     def _gps(self, fix: GpsFix) -> None:
         if self.c.datum is not None or not self.c.datum_from_gps or fix.status < 0:
@@ -146,8 +167,8 @@ class OctoMapExport:
         return EnuDatum(float(lat), float(lon), float(alt), heading % 360.0, self.c.world_frame)
 
     def close(self) -> None:
-        if self._pending and self._prev is not None:
-            self.ctx.count("scans_without_pose", len(self._pending))
+        if self._pending:
+            self.ctx.count("records_without_pose", len(self._pending))
         self._pending.clear()
         out = self.ctx.output_dir
         if out is None:

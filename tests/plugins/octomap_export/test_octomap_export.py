@@ -12,10 +12,12 @@ from scipy.spatial.transform import Rotation
 
 from fusionkit.core.frames import TransformTree, se3
 from fusionkit.core.node import NodeContext
-from fusionkit.core.types import GpsFix, LaserScan, PoseEstimate
-from fusionkit.maps import extract_leaves, map_stats, read_datum, read_octree, read_point_cloud
+from fusionkit.core.types import STREAM_TYPES, GpsFix, LaserScan, PoseEstimate
+from fusionkit.maps import PointCloud, extract_leaves, map_stats, read_datum, read_octree, read_point_cloud
 from fusionkit.plugins.octomap_export.config import OctoMapExportConfig
 from fusionkit.plugins.octomap_export.node import OctoMapExport
+from fusionkit.sim.patterns import make_motion
+from fusionkit.sim.scene import room_scene
 from fusionkit.testing import check_node_contract
 
 WALL_R_M = 5.0  # a round room: a vertical cylinder wall of radius 5 m around the origin
@@ -61,7 +63,48 @@ def make(tmp_path: Path | None, **kw: object) -> tuple[OctoMapExport, NodeContex
 
 
 def test_contract() -> None:
-    check_node_contract(OctoMapExport)
+    check_node_contract(OctoMapExport, record_types={**STREAM_TYPES, "points": PointCloud})
+
+
+def test_registers_the_points_stream_type(fk_registry) -> None:  # type: ignore[no-untyped-def]
+    assert fk_registry.record_types["points"] is PointCloud
+    assert fk_registry.nodes["octomap_export"].cls is OctoMapExport
+
+
+def test_depth_clouds_from_a_body_sensor_in_the_sim_room(tmp_path: Path) -> None:
+    """Depth rays of a head-mounted sensor in the simulator's room, placed by the walk's poses."""
+    scene = room_scene(seed=1)
+    motion = make_motion("circle_in", "walk", seconds=12.0, seed=1)
+    T_body_depth = se3(Rotation.from_euler("y", 15, degrees=True).as_matrix(), [0.1, 0.0, 0.05])
+    tree = TransformTree()
+    tree.set_static("base_link", "depth", T_body_depth)
+    ctx = NodeContext("mapper", lambda port, rec: None, tree, output_dir=tmp_path)
+    node = OctoMapExport("mapper", OctoMapExportConfig(resolution_m=0.1, max_range_m=12.0), ctx)
+    az, el = np.meshgrid(np.radians(np.linspace(-35, 35, 24)), np.radians(np.linspace(-40, 20, 16)))
+    D = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1).reshape(-1, 3)
+    ts = np.arange(motion.t0_s, motion.t1_s, 0.1)
+    for k, t in enumerate(ts):
+        p, R = motion.position(t), motion.rotation(t).as_matrix()
+        t_ns = int(t * 1e9)
+        node.process("pose", PoseEstimate(t_ns, p, Rotation.from_matrix(R).as_quat(), "world", "base_link"))
+        if k % 2 == 0:  # a depth frame with each second pose, in the sensor's own frame
+            T = se3(R, p) @ T_body_depth
+            hit = scene.intersect(T[:3, 3], (D @ T[:3, :3].T).astype(np.float32))
+            node.process("points", PointCloud(t_ns, D * hit.t_m[:, None].astype(float), np.zeros(3), "depth"))
+    # and a tracker's map points, already in the world, seen from nowhere in particular: hits only
+    node.process("points", PointCloud(int(ts[-1] * 1e9), np.array([[0.0, 0.0, 2.9]]), None, "world"))
+    node.close()
+    assert ctx.counters["clouds_inserted"] == len(ts[::2]) + 1
+    leaves = extract_leaves(read_octree(tmp_path / "map.bt"))
+    occ = leaves.centers_m[leaves.occupied]
+    assert len(occ) > 2000
+    lo, hi = np.array(scene.room.lo), np.array(scene.room.hi)
+    d = np.minimum(occ - lo, hi - occ).min(axis=1)  # distance to the room's walls, floor and ceiling
+    for box in scene.furniture:
+        blo, bhi = np.array(box.lo), np.array(box.hi)
+        out = np.linalg.norm(np.maximum(np.maximum(blo - occ, occ - bhi), 0.0), axis=1)
+        d = np.minimum(d, np.where(out > 0, out, np.minimum(occ - blo, bhi - occ).min(axis=1)))
+    assert np.mean(np.abs(d) <= 2 * 0.1) >= 0.95
 
 
 def test_round_room_map_and_files(tmp_path: Path) -> None:
