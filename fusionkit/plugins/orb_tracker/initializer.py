@@ -119,8 +119,11 @@ def reconstruct(ref: Features, cur: Features, camera: CameraModel, level_sigma2:
     p1, p2 = ref.un[i1], cur.un[i2]
     K = camera.K
     sigma2 = level_sigma2[np.minimum(ref.octave[i1], len(level_sigma2) - 1)]
-    H, _ = cv2.findHomography(p1, p2, cv2.RANSAC, 2.0 * np.sqrt(CHI2_2DOF), maxIters=400)
-    E, _ = cv2.findEssentialMat(p1, p2, K, cv2.RANSAC, 0.999, np.sqrt(CHI2_1DOF))
+    try:
+        H, _ = cv2.findHomography(p1, p2, cv2.RANSAC, 2.0 * np.sqrt(CHI2_2DOF), maxIters=400)
+        E, _ = cv2.findEssentialMat(p1, p2, K, cv2.RANSAC, 0.999, np.sqrt(CHI2_1DOF))
+    except cv2.error:  # degenerate input (e.g. no motion at all: every match in place)
+        return None, "degenerate matches (no motion?)", n
     if E is None or H is None:
         return None, "no model fits the matches", n
     E = E[:3]
@@ -130,28 +133,40 @@ def reconstruct(ref: Features, cur: Features, camera: CameraModel, level_sigma2:
     rh = sh / max(sh + sf, 1e-9)
     xn1, xn2 = camera.normalized(p1), camera.normalized(p2)
     min_cos = float(np.cos(np.radians(min_parallax_deg * 0.1)))  # per-point gate; the median is checked below
-    candidates: list[tuple[Arr, Arr]] = []
-    model = "homography" if rh > 0.45 else "essential"
-    if model == "homography":
-        _, Rs, ts, _ = cv2.decomposeHomographyMat(H, K)
-        candidates = [(np.asarray(R), np.asarray(t).ravel()) for R, t in zip(Rs, ts, strict=True)]
-    else:
-        R1, R2, t = cv2.decomposeEssentialMat(E)
-        t = t.ravel()
-        candidates = [(R1, t), (R1, -t), (R2, t), (R2, -t)]
-    results = []
-    for R, t in candidates:
-        tn = t / max(np.linalg.norm(t), 1e-12)
-        good, X, par = _check_motion(R, tn, xn1, xn2, K, sigma2, min_cos)
-        results.append((int(good.sum()), par, R, tn, good, X))
-    results.sort(key=lambda r: -r[0])
-    best = results[0]
-    if best[0] < min_points:
-        return None, f"{model}: only {best[0]} of {n} matches triangulate", n
-    if len(results) > 1 and results[1][0] > 0.7 * best[0]:
-        return None, f"{model}: ambiguous motion ({best[0]} vs {results[1][0]} points)", n
-    if best[1] < min_parallax_deg:
-        return None, f"not enough parallax ({best[1]:.2f} deg < {min_parallax_deg} deg)", n
+    preferred = "homography" if rh > 0.45 else "essential"
+    R1, R2, te = cv2.decomposeEssentialMat(E)
+    te = te.ravel()
+    hyps: dict[str, list[tuple[Arr, Arr]]] = {"essential": [(R1, te), (R1, -te), (R2, te), (R2, -te)]}
+    _, Rs, ts, normals = cv2.decomposeHomographyMat(H, K)
+    try:  # keep the solutions whose plane is in front of the camera for the reference points
+        keep = cv2.filterHomographyDecompByVisibleRefpoints(Rs, normals, p1.reshape(-1, 1, 2),
+                                                            p2.reshape(-1, 1, 2))
+        keep_idx = [int(i) for i in np.asarray(keep).ravel()] if keep is not None else list(range(len(Rs)))
+    except cv2.error:
+        keep_idx = list(range(len(Rs)))
+    hyps["homography"] = [(np.asarray(Rs[i]), np.asarray(ts[i]).ravel()) for i in keep_idx]
+    reasons = []
+    chosen = None
+    for model in (preferred, "essential" if preferred == "homography" else "homography"):
+        results = []
+        for R, t in hyps[model]:
+            tn = t / max(float(np.linalg.norm(t)), 1e-12)
+            good, X, par = _check_motion(R, tn, xn1, xn2, K, sigma2, min_cos)
+            results.append((int(good.sum()), par, R, tn, good, X))
+        results.sort(key=lambda r: -r[0])
+        if not results or results[0][0] < min_points:
+            reasons.append(f"{model}: only {results[0][0] if results else 0} of {n} matches triangulate")
+        elif len(results) > 1 and results[1][0] > 0.7 * results[0][0]:
+            reasons.append(f"{model}: ambiguous motion ({results[0][0]} vs {results[1][0]} points)")
+        elif results[0][1] < min_parallax_deg:  # the other model sees the same points: no more parallax
+            return None, f"not enough parallax ({results[0][1]:.2f} deg < {min_parallax_deg} deg)", n
+        else:
+            chosen = model
+            best = results[0]
+            break
+    if chosen is None:
+        return None, "; ".join(reasons), n
+    model = chosen
     _, par, R, tn, good, X = best
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, tn

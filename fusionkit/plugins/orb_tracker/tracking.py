@@ -375,7 +375,7 @@ class Tracker:
             return True
         if self.frames_since_kf < self.cfg.keyframe_min_frames:
             return False
-        ref_tracked = self.map.tracked_points(self.ref_kf, 2)
+        ref_tracked = self.map.tracked_points(self.ref_kf, 3 if len(self.map.keyframes) > 2 else 2)
         idle = self.mapper.idle() or not self.mapper.threaded or self.cfg.mapping_max_lag_keyframes == 0
         c1 = self.frames_since_kf >= self.cfg.keyframe_max_frames or idle
         c2 = self.n_inliers < self.cfg.keyframe_ratio * ref_tracked and self.n_inliers > 15
