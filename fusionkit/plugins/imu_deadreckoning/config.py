@@ -53,6 +53,11 @@ class DeadReckoningConfig(StrictModel):
                                                                "stillness")
     gyro_noise_density: float = Field(1.7e-4, ge=0, description="Gyro white noise, rad/s/sqrt(Hz)")
     accel_noise_density: float = Field(2.0e-3, ge=0, description="Accelerometer white noise, m/s^2/sqrt(Hz)")
+    gyro_random_walk: float = Field(1.9393e-5, ge=0, description="Gyro bias random walk, rad/s^2/sqrt(Hz)")
+    accel_random_walk: float = Field(3.0e-3, ge=0, description="Accelerometer bias random walk, m/s^3/sqrt(Hz)")
+    accel_bias_sigma_m_s2: float = Field(0.0, ge=0, description="Turn-on accelerometer bias uncertainty left after "
+                                                                "calibration (its horizontal part looks like "
+                                                                "tilt), m/s^2, 1 sigma per axis; covariance only")
     gyro_range_rad_s: float = Field(34.9, gt=0, description="Gyro full-scale range per axis, rad/s "
                                                             "(34.9 = 2000 deg/s); readings at it are saturated")
     accel_range_m_s2: float = Field(156.9, gt=0, description="Accelerometer full-scale range per axis, m/s^2 "

@@ -1,7 +1,7 @@
 """Strapdown dead reckoning on batches of IMU samples: attitude, gravity, ZUPT, double integration.
 
 State: ``R_world_imu`` (as ``quat_xyzw``), velocity and position in a z-up world, gyro and accel
-biases, and a 9x9 error covariance over ``(dtheta_world, dv, dp)``.  For samples ``k`` of a batch,
+biases, and a 15x15 error covariance over ``(dtheta_world, dv, dp, dbg, dba)``.  For samples ``k`` of a batch,
 with ``w`` the bias-corrected rate and ``f`` the bias-corrected specific force:
 
     q_k = q_k-1 * Exp((w_k-1 + w_k)/2 dt_k)             (gyro, midpoint rule)
@@ -59,6 +59,9 @@ class DrParams:
     bias_time_constant_s: float = 3.0
     gyro_noise_density: float = 1.7e-4
     accel_noise_density: float = 2.0e-3
+    gyro_random_walk: float = 1.9393e-5
+    accel_random_walk: float = 3.0e-3
+    accel_bias_sigma_m_s2: float = 0.0
     use_ins_attitude: bool = False
 
 
@@ -98,7 +101,7 @@ class DeadReckoner:
         self.p = np.zeros(3)
         self.bg = np.zeros(3)
         self.ba = np.zeros(3)
-        self.P = np.zeros((9, 9))
+        self.P = np.zeros((15, 15))
         self.t_ns: int | None = None
         self._w_prev: F | None = None
         self._a_prev: F | None = None
@@ -110,15 +113,25 @@ class DeadReckoner:
 
     # -- initialisation -------------------------------------------------------------------------
 
-    def initialize(self, t_ns: int, gyro_mean: F, accel_mean: F, q_ins: F | None = None) -> None:
-        """Start at rest at the origin: biases from a static window, tilt from gravity (or the INS)."""
+    def initialize(self, t_ns: int, gyro_mean: F, accel_mean: F, q_ins: F | None = None, *,
+                   n_samples: int = 100, rate_hz: float = 200.0) -> None:
+        """Start at rest at the origin: biases from a static window, tilt from gravity (or the INS).
+
+        The initial covariance is that of means over ``n_samples`` white-noise samples at ``rate_hz``:
+        tilt from the accelerometer (yaw is zero by definition), the gyro bias from the gyro, and the
+        configured turn-on accelerometer bias uncertainty (its horizontal part cannot be told from tilt).
+        """
         self.q = tilt_quat_from_gravity(accel_mean) if q_ins is None else qnormalize(np.asarray(q_ins, float))
         up_body = qrotate(np.array([-self.q[0], -self.q[1], -self.q[2], self.q[3]]), -self.g)
         self.bg = np.asarray(gyro_mean, float).copy()
         self.ba = np.asarray(accel_mean, float) - up_body
         self.v[:] = 0.0
         self.p[:] = 0.0
-        self.P = np.diag([1e-6] * 3 + [1e-8] * 3 + [0.0] * 3)
+        c = self.c
+        n = max(1, n_samples)
+        tilt_var = c.accel_noise_density**2 * rate_hz / n / c.gravity_m_s2**2
+        self.P = np.diag([tilt_var, tilt_var, 0.0] + [0.0] * 6
+                         + [c.gyro_noise_density**2 * rate_hz / n] * 3 + [c.accel_bias_sigma_m_s2**2] * 3)
         self.t_ns = int(t_ns)
         self._w_prev = None
         self._a_prev = None
@@ -279,28 +292,47 @@ class DeadReckoner:
     def _rebias(self, w_still: F, a_still: F, t_still_s: float) -> None:
         alpha = min(1.0, t_still_s / self.c.bias_time_constant_s)
         self.bg = self.bg + alpha * w_still.mean(axis=0)
+        # the gyro-bias error shrinks towards that of a mean over t_still of white noise
+        keep = 1.0 - alpha
+        self.P[9:12, :] *= keep
+        self.P[:, 9:12] *= keep
+        self.P[9:12, 9:12] += np.eye(3) * alpha * self.c.gyro_noise_density**2 / max(t_still_s, 1e-9)
         # vertical residual acceleration while still is accelerometer bias along gravity
         res_z = float(a_still[:, 2].mean())
         q_inv = np.array([-self.q[0], -self.q[1], -self.q[2], self.q[3]])
         self.ba = self.ba + alpha * qrotate(q_inv, np.array([0.0, 0.0, res_z]))
 
     def _propagate_cov(self, T: float, f_world: F, zupt: bool) -> None:
-        """P <- Phi P Phi^T + Q over the batch (first-order, mean specific force of the batch).
+        """P <- Phi P Phi^T + Q over the batch (mean specific force and end attitude of the batch).
 
-        Error state x = (dtheta, dv, dp): dtheta' = -n_g, dv' = -[f]x dtheta + n_a, dp' = dv.
+        Error state x = (dtheta, dv, dp, dbg, dba), world-frame attitude error:
+
+            dtheta' = -R dbg - R n_g          dv' = -[f]x dtheta - R dba - R n_a      dp' = dv
+            dbg' = n_bg (random walk)          dba' = n_ba (random walk)
+
+        Phi = I + F T + F^2 T^2/2 + F^3 T^3/6 (F^4 = 0).
         """
-        Fm = np.zeros((9, 9))
+        c = self.c
+        R = _rotmat(self.q)
+        Fm = np.zeros((15, 15))
+        Fm[0:3, 9:12] = -R
         Fm[3:6, 0:3] = -hat(f_world)
+        Fm[3:6, 12:15] = -R
         Fm[6:9, 3:6] = np.eye(3)
-        Phi = np.eye(9) + Fm * T + Fm @ Fm * (0.5 * T * T)
-        Qc = np.zeros((9, 9))
-        Qc[0:3, 0:3] = np.eye(3) * (self.c.gyro_noise_density**2 * T + self.extra_theta_var)
-        Qc[3:6, 3:6] = np.eye(3) * (self.c.accel_noise_density**2 * T + self.extra_v_var)
+        F2 = Fm @ Fm
+        Phi = np.eye(15) + Fm * T + F2 * (0.5 * T * T) + (F2 @ Fm) * (T**3 / 6.0)
+        q = np.empty(15)
+        q[0:3] = c.gyro_noise_density**2 * T + self.extra_theta_var
+        q[3:6] = c.accel_noise_density**2 * T + self.extra_v_var
+        q[6:9] = 0.0
+        q[9:12] = c.gyro_random_walk**2 * T
+        q[12:15] = c.accel_random_walk**2 * T
         self.extra_theta_var = self.extra_v_var = 0.0
-        P = Phi @ self.P @ Phi.T + Qc
+        P = Phi @ self.P @ Phi.T
+        P[np.diag_indices(15)] += q
         if zupt:
-            # Kalman update with a zero-velocity measurement: H = [0 I 0], R = sigma^2 I
-            S = P[3:6, 3:6] + np.eye(3) * self.c.zupt_sigma_m_s**2
+            # Kalman update with a zero-velocity measurement: H = [0 I 0 0 0], R = sigma^2 I
+            S = P[3:6, 3:6] + np.eye(3) * c.zupt_sigma_m_s**2
             K = P[:, 3:6] @ np.linalg.inv(S)
             P = P - K @ P[3:6, :]
         self.P = 0.5 * (P + P.T)
@@ -319,6 +351,16 @@ class DeadReckoner:
         self.p = self.p + dp + dv * max(0.0, (t_end - t_from_ns) * 1e-9)
         if t_zupt_ns is None:
             self.v = self.v + dv
+
+
+def _rotmat(q: F) -> F:
+    """The rotation matrix of one unit quaternion (xyzw)."""
+    x, y, z, w = (float(v) for v in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
 
 
 class History:

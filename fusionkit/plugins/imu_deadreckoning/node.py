@@ -46,6 +46,8 @@ def params_from_config(c: DeadReckoningConfig) -> DrParams:
         rebias_margin=c.rebias_margin,
         rebias_while_still=c.rebias_while_still, bias_time_constant_s=c.bias_time_constant_s,
         gyro_noise_density=c.gyro_noise_density, accel_noise_density=c.accel_noise_density,
+        gyro_random_walk=c.gyro_random_walk, accel_random_walk=c.accel_random_walk,
+        accel_bias_sigma_m_s2=c.accel_bias_sigma_m_s2,
         use_ins_attitude=c.attitude_source == "ins")
 
 
@@ -148,7 +150,9 @@ class ImuDeadReckoning:
                                  "orientation_quat_xyzw (set attitude_source: filter)")
             q_ins = qs[-1]
             self._q_last = np.asarray(q_ins, float)
-        self.dr.initialize(t, W.mean(axis=0), A.mean(axis=0), q_ins)
+        span_s = (self._init[-1][0] - self._init[0][0]) * 1e-9
+        rate_hz = (len(self._init) - 1) / span_s if span_s > 0 else 200.0
+        self.dr.initialize(t, W.mean(axis=0), A.mean(axis=0), q_ins, n_samples=len(self._init), rate_hz=rate_hz)
         self._initialized = True
         self._init.clear()
         self.ctx.count("calibrations")

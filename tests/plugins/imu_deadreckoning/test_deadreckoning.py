@@ -361,3 +361,18 @@ def test_real_husky_imu_ins_attitude_and_our_filter_agree(shared_data) -> None:
     assert tilt_vs_ins(ins).max() < 1e-4  # degrees: the INS attitude is passed through
     ours, _, _ = run_node(t_ns, g, f, tilt_time_constant_s=10.0)
     assert np.sqrt(np.mean(tilt_vs_ins(ours) ** 2)) < 1.0  # measured: 0.54 deg RMS over the drive
+
+
+def test_position_covariance_is_consistent_with_the_errors() -> None:
+    # normalised estimation error squared of the final position over several simulated walks: about 3
+    # (its dimension) when the covariance is honest; the IMU has the simulator's white noise, bias random
+    # walks and gyro turn-on bias (the accel turn-on bias and scale errors are off: no state models them)
+    nees = []
+    for seed in range(6):
+        m, t_ns, g, f = study_pattern("linear", 22.0, seed=seed, accel_turn_on_bias=0.0, gyro_scale_error=0.0,
+                                      accel_scale_error=0.0)
+        ok = [p for p in run_node(t_ns, g, f, **PLAIN)[0] if p.status == "ok"]
+        yaw0 = float(m.rotation(0.0).as_euler("ZYX")[0]) - float(yaw_of(ok[0].quat_xyzw))
+        e = Rotation.from_euler("z", yaw0).apply(ok[-1].p_m) - (m.position(ok[-1].t_ns / 1e9) - m.position(0.0))
+        nees.append(float(e @ np.linalg.solve(ok[-1].covariance[:3, :3], e)))
+    assert 1.0 < np.mean(nees) < 6.0, nees
