@@ -223,6 +223,20 @@ def accuracy(plot_path: str) -> None:
     fig.savefig(plot_path, dpi=120)
     print(f"plot: {plot_path} (seed 0; the study's figures: {study})")
 
+    # covariance honesty: NEES of the final position (3 when consistent), plain integration, 6 walks
+    from scipy.spatial.transform import Rotation as _Rot
+
+    nees = []
+    for seed in range(6):
+        m, t_ns, g, f = dr_tests.study_pattern("linear", 22.0, seed=seed, accel_turn_on_bias=0.0,
+                                               gyro_scale_error=0.0, accel_scale_error=0.0)
+        ok = [p for p in dr_tests.run_node(t_ns, g, f, **dr_tests.PLAIN)[0] if p.status == "ok"]
+        yaw0 = float(m.rotation(0.0).as_euler("ZYX")[0]) - float(dr_tests.yaw_of(ok[0].quat_xyzw))
+        e = _Rot.from_euler("z", yaw0).apply(ok[-1].p_m) - (m.position(ok[-1].t_ns / 1e9) - m.position(0.0))
+        nees.append(float(e @ np.linalg.solve(ok[-1].covariance[:3, :3], e)))
+    print(f"sim linear 20 s, plain integration: final-position NEES {', '.join(f'{x:.2f}' for x in nees)}; "
+          f"mean {np.mean(nees):.2f} (3 = consistent)")
+
     root = shared_data_root()
     eu = root / "euroc_v101_micro"
     if eu.exists():
