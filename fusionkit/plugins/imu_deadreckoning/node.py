@@ -80,6 +80,7 @@ class ImuDeadReckoning:
         self._q_last: np.ndarray | None = None
         self._t_prev_batch: int | None = None  # last sample handed to the integrator
         self._bad_at_start = 0
+        self._init_tests = 0
         self._pending: list[Record] = []       # controls stamped after the integrated state
         self._n = 0                        # samples seen (accepted), for decimation
         self._warned: set[str] = set()
@@ -132,11 +133,15 @@ class ImuDeadReckoning:
                                                self.c.body_frame, None, "initializing"))
         if len(self._init) < self.c.init_static_samples:
             return
+        timed_out = (t - self._t_first) * 1e-9 >= self.c.init_timeout_s
+        # test the window for stillness every few samples (the start is not worth a test per sample)
+        self._init_tests += 1
+        if not timed_out and (self._init_tests - 1) % max(1, self.c.init_static_samples // 20):
+            return
         W = np.array([s[1] for s in self._init])
         A = np.array([s[2] for s in self._init])
         still = (float(np.std(np.linalg.norm(A, axis=1))) < self.c.still_accel_std_m_s2
                  and float(np.linalg.norm(W - W.mean(axis=0), axis=1).mean()) < self.c.rebias_gyro_rad_s)
-        timed_out = (t - self._t_first) * 1e-9 >= self.c.init_timeout_s
         if not still and not timed_out:
             return
         if not still:
