@@ -113,7 +113,11 @@ def fisheye_cam0(width: int = 752, height: int = 480, rate_hz: float = 20.0,
 
 @dataclass(frozen=True)
 class Exposure:
-    """Exposure effects: blur over ``exposure_s``, pixel noise, gain changes, glare."""
+    """How a frame is exposed (the fields of :class:`fusionkit.sim.config.CameraSim` with units).
+
+    ``blur_samples`` is the least number of warped copies averaged for motion blur (more are used when
+    the image moves further); ``supersample`` k casts k x k rays per pixel and averages them.
+    """
 
     exposure_s: float = 0.008
     blur_samples: int = 4
@@ -126,6 +130,8 @@ class Exposure:
 
 
 class SceneLike(Protocol):
+    """What the renderer and the LIDAR need of a scene (:class:`RoomScene`, :class:`TrailScene`)."""
+
     def intersect(self, origin: F64, D: F32, max_range_m: float | None = None) -> Hit: ...
 
     def shade(self, hit: Hit, footprint_m: F32) -> F32: ...
