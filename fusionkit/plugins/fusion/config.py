@@ -41,6 +41,9 @@ class SourceConfig(StrictModel):
                                                            "instead of the *_std values")
     velocity_frame: Literal["world", "body"] = Field("body", description="velocity model: whether twists are "
                                                                          "in the world or in the sensor frame")
+    skip_status: list[str] = Field(default_factory=lambda: ["lost", "initializing"], description="Pose records "
+                                   "whose status is one of these are not fused (a tracker repeats its last pose "
+                                   "while lost); counted as <port>_skipped")
     gate_probability: float = Field(0.999, gt=0, le=1, description="Mahalanobis gate: reject an innovation "
                                     "beyond this chi-square quantile (1: no gating); rejections are counted")
     max_consecutive_rejections: int = Field(20, ge=1, description="After this many gated-out measurements in a "
@@ -78,6 +81,12 @@ class InitConfig(StrictModel):
     visual_still_window_s: float = Field(1.0, gt=0, description="Visual maps: if the tracker's velocity fitted "
                                          "over this window, s, is below 3 sigma of its noise, the body is taken "
                                          "as still (a zero-velocity update, whatever the scale)")
+    scale_baseline_m: float | None = Field(None, gt=0, description="Visual maps that start while moving (a "
+                                           "tracker initialises on parallax): wait until the body has moved "
+                                           "this far since the map's first pose, m, take the first scale as "
+                                           "tracker displacement / inertial displacement, and tie the map then; "
+                                           "None: tie at the first pose with init.scale")
+    scale_baseline_std_frac: float = Field(0.2, gt=0, description="Sigma of that first scale, as a fraction")
     gps_source: str | None = Field(None, description="gps_track: the source (input port) whose fixes start it")
     min_track_m: float = Field(2.0, gt=0, description="gps_track: distance between the two fixes, m")
 

@@ -116,6 +116,7 @@ class FusionEkf:
         self._warned: set[str] = set()
         self._rejections: dict[str, int] = {}
         self._avg: deque[tuple[F, F]] = deque(maxlen=config.imu_average_samples)
+        self._baseline: dict[str, tuple[F, F]] = {}
         self._session_in: MapSession | None = None
         if config.map_session_in is not None:
             self._session_in = load_session(config.map_session_in)  # InputError names file and key
@@ -292,6 +293,9 @@ class FusionEkf:
             if not isinstance(rec, PoseEstimate):
                 self.ctx.count(f"{port}_wrong_type")
                 return None
+            if rec.status in src.skip_status:
+                self.ctx.count(f"{port}_skipped")
+                return None
             if src.model == "position":
                 model = self.models[port]
                 z = np.asarray(rec.p_m, dtype=float)[model.axes]
@@ -337,6 +341,11 @@ class FusionEkf:
                                 self.c.max_visual_maps, rec.frame_id)
                 return None
             known = self._session_in.tie(rec.frame_id) if self._session_in is not None else None
+            s0: float | None = None
+            if known is None and self.c.init.scale_baseline_m is not None:
+                s0 = self._baseline_scale(rec.frame_id, T, z[0])
+                if s0 is None:
+                    return None
             origin = np.zeros(3) if known is not None else z[0].copy()
             vm = self._vmaps[rec.frame_id] = _VisualMap(f"vmap{len(self._vmaps)}", origin, deque())
             self.ctx.count("visual_maps")
@@ -351,7 +360,7 @@ class FusionEkf:
                                   rec.t_ns)
                 m = Measurement(port, model, (np.zeros(3), z[1]), self._noise(src, model, rec.covariance, "pose"),
                                 None)
-                m.on_apply = self._map_initializer(vm.block, T, src)
+                m.on_apply = self._map_initializer(vm.block, T, src, s0)
             m.init_only = True
             return rec.t_ns, m
         vm.n += 1
@@ -387,9 +396,32 @@ class FusionEkf:
             res = self.engine.measure(t_mid, Measurement("visual_still", self._zupt_model, np.zeros(3), Rz, None))
             self.ctx.count("visual_still_updates" if res != "too_old" else "visual_still_too_old")
 
-    def _map_initializer(self, block: str, T: F, src: SourceConfig) -> Any:
-        """Tie a new visual map's frame to the world through the current estimate."""
+    def _baseline_scale(self, frame_id: str, T: F, z_p: F) -> float | None:
+        """The first scale of a map that starts in motion: tracker displacement over inertial displacement
+        since its first pose, once the body has moved ``init.scale_baseline_m``."""
+        assert self.engine is not None
+        x = self.engine.flt.x
+        p_c = x["p"] + x["R"] @ T[:3, 3]
+        first = self._baseline.get(frame_id)
+        if first is None:
+            self._baseline[frame_id] = (z_p.copy(), p_c.copy())
+            return None
+        dp = float(np.linalg.norm(p_c - first[1]))
+        dz = float(np.linalg.norm(z_p - first[0]))
+        assert self.c.init.scale_baseline_m is not None
+        if dp < self.c.init.scale_baseline_m or dz <= 0:
+            self.ctx.count("visual_baseline_waiting")
+            return None
+        del self._baseline[frame_id]
+        self.ctx.log.info("visual map %r: first scale %.4f from a %.2f m baseline", frame_id, dz / dp, dp)
+        return dz / dp
+
+    def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None) -> Any:
+        """Tie a new visual map's frame to the world through the current estimate (at scale ``s0`` when
+        a baseline gave one)."""
         l, R_is = T[:3, 3], T[:3, :3]
+        i_s = self.layout.slice("scale")
+        s_std = self.c.init.scale_baseline_std_frac * (s0 or 1.0)
 
         def value_of(x: State, z: tuple[F, F]) -> tuple[F, F]:
             p_c = x["p"] + x["R"] @ l
@@ -402,7 +434,15 @@ class FusionEkf:
         Rz = np.diag([src.position_std_m**2] * 3 + [src.rotation_std_rad**2] * 3)
 
         def apply(flt: Filter, z: tuple[F, F]) -> None:
-            flt.x, flt.P = initialize_block(flt.x, flt.P, block, value_of, z, Rz, z_boxplus)
+            x, P = flt.x, flt.P
+            if s0 is not None:
+                x = x.copy()
+                x["scale"] = [s0]
+                P = P.copy()
+                P[i_s, :] = 0.0
+                P[:, i_s] = 0.0
+                P[i_s, i_s] = s_std**2
+            flt.x, flt.P = initialize_block(x, P, block, value_of, z, Rz, z_boxplus)
 
         return apply
 

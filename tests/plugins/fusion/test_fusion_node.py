@@ -207,3 +207,33 @@ def test_map_session_saved_and_relocalized_in_a_later_run(tmp_path: Path) -> Non
     late = t_out > 3.0
     # measured 0.046 m (2.9 m without the session)
     assert np.sqrt(np.mean(np.sum((got[late] - expected[late]) ** 2, axis=1))) < 0.08
+
+
+def test_map_started_in_motion_takes_its_scale_from_a_baseline() -> None:
+    """A tracker that initialises while walking (rotated, scaled map): the first scale comes from the
+    inertial baseline, then the filter refines it; lost/initializing poses are skipped."""
+    from scipy.spatial.transform import Rotation
+
+    mo = helmet_walk(14.0, still_s=3.0)
+    node, _, ctx = _node(
+        {"pose_vis": {"model": "visual_pose", "measures": ["x", "y", "z", "roll", "pitch", "yaw"],
+                      "position_std_m": 0.01, "rotation_std_rad": 0.01}},
+        max_visual_maps=1, init={"static_samples": 200, "scale": 1.0, "scale_std": 2.0, "scale_baseline_m": 0.5})
+    rng = np.random.default_rng(0)
+    Rm = Rotation.from_euler("xyz", [0.3, -0.5, 1.0])
+    t = np.arange(0.0, 14.0, 0.005)
+    gy, sf = mo.gyro(t), mo.specific_force(t)
+    n_init = 0
+    for i, ti in enumerate(t):
+        tn = round(ti * 1e9)
+        if i % 10 == 0 and ti > 5.0:
+            p = 0.37 * Rm.apply(mo.position(ti).reshape(3)) + rng.normal(scale=0.01, size=3)
+            q = (Rm * mo.rotation(ti)).as_quat().reshape(4)
+            status = "initializing" if ti < 6 else "ok"
+            n_init += status == "initializing"
+            node.process("pose_vis", PoseEstimate(tn, p, q, "vm", "imu", status=status))
+        node.process("imu", ImuSample(tn, gy[i], sf[i]))
+    assert node.engine is not None
+    assert ctx.counters["pose_vis_skipped"] == n_init > 0
+    assert ctx.counters["visual_baseline_waiting"] > 0
+    assert abs(float(node.engine.flt.x["scale"][0]) / 0.37 - 1.0) < 0.03

@@ -1,0 +1,64 @@
+# The main job: monocular camera + IMU on the simulated helmet rig, ORB tracker poses fused with the IMU
+# so that the scale is metric.  Run (a simulated room walk, camera frames ray cast on the fly):
+#   fusionkit run configs/helmet_vio.yaml --input "synthetic:room?pattern=square_cw" --output runs/helmet_vio
+#   fusionkit eval --est runs/helmet_vio --align se3
+# Status: runs end to end; the figures measured so far are in the issue-8 closing note (the issue's
+# 3 cm target is not met yet).
+name: helmet_vio                       # a name for reports and run.json
+description: ORB tracker + IMU through fusion_ekf (metric scale from the IMU) on the simulated helmet
+input:
+  reader: synthetic                    # synthetic:room / synthetic:trail: the simulated helmet rig
+  streams:
+    imu: {type: imu}                   # 200 Hz IMU, frame imu0
+    cam0: {type: camera}               # 20 Hz 752x480 grey frames, frame cam0 (EuRoC cam0 calibration)
+  frames: [imu0, cam0]                 # the simulated rig's calibration provides both frames
+frames: []                             # base_link -> imu0 and base_link -> cam0 come from the recording
+nodes:
+  tracker:
+    plugin: orb_tracker                # monocular ORB SLAM front end, poses in its own map (no scale)
+    inputs: {camera: cam0}             # input port -> stream
+    outputs: {pose: orb_pose}          # T_map_cam0 with a status (ok / initializing / lost)
+    params:
+      camera:
+        model: pinhole                 # radial-tangential distortion
+        intrinsics: [458.654, 457.296, 367.215, 248.375]  # fx fy cx cy, pixels (EuRoC cam0)
+        distortion: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]  # k1 k2 p1 p2
+      n_features: 1000                 # ORB keypoints per frame
+      mapping: inline                  # local mapping in the same thread (repeatable runs)
+      world_frame: map                 # frame_id of the tracker's poses
+      camera_frame: cam0               # the reported pose is of cam0
+  fusion:
+    plugin: fusion_ekf                 # `fusionkit schema fusion_ekf` lists every parameter
+    inputs: {imu: imu, pose_orb: orb_pose}  # the IMU, and the tracker on a pose* port
+    outputs: {map: fused_map, odom: fused_odom}  # REP-105: map takes every update, odom never jumps
+    params:
+      filter: ekf                      # error-state EKF (Joseph update)
+      accel_noise_density: 2.0e-3      # m/s^2/sqrt(Hz), the simulated IMU's
+      gyro_noise_density: 1.6968e-4    # rad/s/sqrt(Hz)
+      accel_random_walk: 3.0e-3        # m/s^3/sqrt(Hz)
+      gyro_random_walk: 1.9393e-5      # rad/s^2/sqrt(Hz)
+      scale_random_walk: 1.0e-3        # a monocular map's scale drifts: (visual units per metre)/sqrt(s)
+      max_visual_maps: 2               # the tracker's first map and one more
+      imu_frame: imu0                  # the IMU frame of the rig
+      output_decimation: 10            # 20 Hz output
+      init:
+        mode: static                   # the wearer stands still at the start
+        static_samples: 200            # 1 s: tilt from gravity, gyro bias from the mean rate
+        scale: 1.0                     # initial scale guess, visual units per metre
+        scale_std: 2.0                 # its sigma (a monocular map's unit is arbitrary)
+        accel_bias_std_m_s2: 0.1       # initial accelerometer-bias sigma, m/s^2 (turn-on bias 0.05)
+        gyro_bias_std_rad_s: 0.005     # initial gyro-bias sigma, rad/s (turn-on bias 0.005)
+      sources:
+        pose_orb:                      # the input port above
+          model: visual_pose           # tracker pose in its own map, through the scale and map states
+          measures: [x, y, z, roll, pitch, yaw]  # fused dimensions, by name
+          sensor_frame: cam0           # the poses are of cam0: T_imu0_cam0 from the recording
+          position_std_m: 0.01         # visual units
+          rotation_std_rad: 0.01       # rad
+          skip_status: [lost, initializing]  # repeated poses while lost are not fused
+          gate_probability: 0.999      # Mahalanobis gate
+          timeout_s: 0.5               # predict only after 0.5 s without a tracked pose
+output:
+  trajectory: fused_map                # written to DIR/trajectory.tum as produced
+scheduler:
+  mode: offline                        # as fast as possible
