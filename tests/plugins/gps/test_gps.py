@@ -197,3 +197,14 @@ def test_real_husky_bag_fixes_pass_and_wheel_odometry_is_staked_to_enu(shared_da
     # a stricter status requirement (GBAS) ignores every SBAS fix
     _, strict, _, _ = run(fixes, min_status=2)
     assert strict["no_fix"] == len(fixes)
+
+
+def test_a_long_outage_loses_the_fix_and_the_track_restarts_where_it_comes_back() -> None:
+    t = np.arange(40) * 1_000_000_000
+    enu = np.zeros((40, 3))
+    enu[:, 0] = np.arange(40) * 1.0  # walking east at 1 m/s
+    t[20:] += 30_000_000_000         # 30 s without fixes (a tunnel) ...
+    enu[20:, 0] += 200.0             # ... out of which the wearer comes 200 m further on
+    out, counters, _, _ = run(fixes_from(t, enu), fix_timeout_s=10.0)
+    assert counters["fix_lost"] == 1 and counters["track_restarts"] == 1
+    assert "rejected_outliers" not in counters and len(out) == 40

@@ -252,3 +252,25 @@ def test_steps_take_the_dead_reckoned_heading() -> None:
     assert np.sqrt(np.mean(err**2)) < 0.15
     d = np.array([s.displacement_m for s in steps])
     assert np.allclose(np.linalg.norm(d, axis=1), [s.stride_m for s in steps])
+
+
+def test_stride_calibrated_on_one_walk_measures_another() -> None:
+    # Weinberg K fitted on a simulated 60 s walk of known length, then used on a different walk
+    from fusionkit.sim.config import ImuSim
+    from fusionkit.sim.patterns import make_motion
+    from fusionkit.sim.sensors import sample_times_ns, simulate_imu
+
+    def walk(pattern: str, seed: int) -> tuple[np.ndarray, float]:
+        m = make_motion(pattern, "walk", seconds=60.0, still_s=2.0, seed=seed)
+        c = ImuSim()
+        t_ns = sample_times_ns(60.0, c.rate_hz)
+        imu = simulate_imu(m, t_ns, np.random.default_rng(seed), **c.model_dump(exclude={"rate_hz"}))
+        det = StepDetector(DetectorParams())
+        ranges = np.array([r for _, r in det.process(t_ns, imu.accel_m_s2) + det.finish()])
+        p = m.position(t_ns / 1e9)[:, :2]
+        return ranges, float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+
+    ranges_a, dist_a = walk("linear", 1)
+    k = calibrate_weinberg_k(ranges_a, dist_a)
+    ranges_b, dist_b = walk("circle_in", 2)
+    assert abs(weinberg_stride(ranges_b, k).sum() - dist_b) < 0.05 * dist_b  # measured: 1.2 %
