@@ -14,6 +14,9 @@ class DeadReckoningConfig(StrictModel):
         "filter", description="Where R_world_imu comes from: 'filter' (gyro integration corrected by the "
                               "accelerometer's gravity direction) or 'ins' (each sample's orientation_quat_xyzw, "
                               "the recording's own INS attitude; samples without one hold the last)")
+    ins_attitude_sigma_rad: float = Field(0.01, gt=0, description="With attitude_source 'ins': the INS "
+                                                                  "attitude's standard deviation, rad (its "
+                                                                  "covariance in the poses)")
     init_static_samples: int = Field(100, ge=1, description="Samples averaged at the start, standing still, "
                                                              "to calibrate the DC biases and the initial tilt")
     init_timeout_s: float = Field(5.0, gt=0, description="If no still window of init_static_samples is found "

@@ -63,6 +63,7 @@ class DrParams:
     accel_random_walk: float = 3.0e-3
     accel_bias_sigma_m_s2: float = 0.0
     use_ins_attitude: bool = False
+    ins_attitude_sigma_rad: float = 0.01
 
 
 @dataclass
@@ -330,6 +331,11 @@ class DeadReckoner:
         self.extra_theta_var = self.extra_v_var = 0.0
         P = Phi @ self.P @ Phi.T
         P[np.diag_indices(15)] += q
+        if c.use_ins_attitude:
+            # the attitude is the INS's: its error is the INS's, not an integral of ours
+            P[0:3, :] = 0.0
+            P[:, 0:3] = 0.0
+            P[0:3, 0:3] = np.eye(3) * c.ins_attitude_sigma_rad**2
         if zupt:
             # Kalman update with a zero-velocity measurement: H = [0 I 0 0 0], R = sigma^2 I
             S = P[3:6, 3:6] + np.eye(3) * c.zupt_sigma_m_s**2

@@ -48,7 +48,7 @@ def params_from_config(c: DeadReckoningConfig) -> DrParams:
         gyro_noise_density=c.gyro_noise_density, accel_noise_density=c.accel_noise_density,
         gyro_random_walk=c.gyro_random_walk, accel_random_walk=c.accel_random_walk,
         accel_bias_sigma_m_s2=c.accel_bias_sigma_m_s2,
-        use_ins_attitude=c.attitude_source == "ins")
+        use_ins_attitude=c.attitude_source == "ins", ins_attitude_sigma_rad=c.ins_attitude_sigma_rad)
 
 
 class ImuDeadReckoning:

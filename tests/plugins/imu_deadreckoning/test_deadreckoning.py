@@ -255,6 +255,7 @@ def test_ins_attitude_is_used_and_missing_orientation_is_an_error() -> None:
     poses, _, counters = run_node(t_ns, g, f, q=list(q), attitude_source="ins")
     assert counters["ins_orientation_missing"] == 1
     assert np.allclose(yaw_of(poses[-1].quat_xyzw), 0.7)
+    assert np.allclose(np.diag(poses[-1].covariance)[3:], 0.01**2)  # the INS attitude's own sigma
 
 
 def test_an_accelerometer_only_stream_is_a_clear_error() -> None:
