@@ -4,6 +4,7 @@ continuity, and the visual scale on a simulated helmet walk."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -237,3 +238,56 @@ def test_map_started_in_motion_takes_its_scale_from_a_baseline() -> None:
     assert ctx.counters["pose_vis_skipped"] == n_init > 0
     assert ctx.counters["visual_baseline_waiting"] > 0
     assert abs(float(node.engine.flt.x["scale"][0]) / 0.37 - 1.0) < 0.03
+
+
+def test_bad_extrinsics_fail_before_data_flows() -> None:
+    from fusionkit.core.frames import TransformTree
+
+    tree = TransformTree()
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, 2.0, 1.0])  # not a rotation
+    tree.set_static("imu", "cam_bad", T)
+    cfg = FusionConfig.model_validate({"sources": {"pose_v": {"model": "pose", "measures": ["x"],
+                                                              "sensor_frame": "cam_bad"}}})
+    with pytest.raises(ConfigError, match=r"sources\.pose_v\.sensor_frame: T_imu_cam_bad is not a rigid transform"):
+        FusionEkf("fusion", cfg, NodeContext("fusion", lambda p, r: None, tree))
+    cfg = FusionConfig.model_validate({"sources": {"pose_v": {"model": "pose", "measures": ["x"],
+                                                              "sensor_frame": "nowhere"}}})
+    with pytest.raises(ConfigError, match=r"sources\.pose_v\.sensor_frame: .*not connected"):
+        FusionEkf("fusion", cfg, NodeContext("fusion", lambda p, r: None, tree))
+
+
+def test_pipeline_without_imu_is_refused(fk_pipeline: Any) -> None:
+    from fusionkit.errors import GraphError
+
+    text = """
+input:
+  reader: synthetic
+  streams: {truth: {type: pose, allow_truth: true}}
+nodes:
+  fusion:
+    plugin: fusion_ekf
+    inputs: {pose_mocap: truth}
+    outputs: {map: m}
+    params:
+      imu_frame: base_link
+      sources: {pose_mocap: {model: pose, measures: [x, y, z]}}
+"""
+    with pytest.raises(GraphError, match=r"nodes\.fusion\.inputs: plugin 'fusion_ekf' needs input port 'imu' wired"):
+        fk_pipeline(text)
+
+
+def test_zero_noise_in_a_pipeline_is_a_pointed_config_error(fk_pipeline: Any) -> None:
+    text = """
+input:
+  reader: synthetic
+  streams: {imu: {type: imu}}
+nodes:
+  fusion:
+    plugin: fusion_ekf
+    inputs: {imu: imu}
+    outputs: {map: m}
+    params: {gyro_noise_density: 0}
+"""
+    with pytest.raises(ConfigError, match=r"nodes\.fusion\.params\.gyro_noise_density"):
+        fk_pipeline(text)
