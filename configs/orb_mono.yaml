@@ -24,7 +24,8 @@ nodes:
       n_features: 2000                 # ORB keypoints per frame (1226x370 images)
       scale_factor: 1.2                # pyramid scale between levels
       n_levels: 8                      # pyramid levels
-      fast_threshold: 12               # FAST corner threshold, grey levels
+      fast_threshold: 20               # FAST corner threshold, grey levels
+      min_fast_threshold: 7            # second pass on frames with under half the features, grey levels
       grid_cols: 16                    # bucketing grid: features spread over 16 x 8 cells
       grid_rows: 8
       init_min_matches: 100            # matches to the reference frame needed to try initializing
@@ -44,6 +45,7 @@ nodes:
       ba_window: 8                     # keyframes optimized by local bundle adjustment
       ba_iterations: 15                # Levenberg-Marquardt iterations per local BA
       triangulation_neighbours: 6      # covisible keyframes searched for new map points
+      recently_lost_frames: 10         # after a loss, first try the motion model carried over the lost frames
       relocalize: true                 # PnP RANSAC against the map after a loss
       reset_after_lost_frames: 30      # lost this long with a map of <= 5 keyframes: start again
       reset_max_keyframes: 5

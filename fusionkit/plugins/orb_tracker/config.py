@@ -41,7 +41,10 @@ class OrbTrackerConfig(StrictModel):
     n_features: int = Field(1000, ge=50, le=20000, description="ORB keypoints kept per frame (count)")
     scale_factor: float = Field(1.2, gt=1.0, le=2.0, description="Pyramid scale ratio between levels (>1)")
     n_levels: int = Field(8, ge=1, le=16, description="Pyramid levels (count)")
-    fast_threshold: int = Field(12, ge=1, le=100, description="FAST corner threshold, grey levels (0-255)")
+    fast_threshold: int = Field(20, ge=1, le=100, description="FAST corner threshold, grey levels (0-255)")
+    min_fast_threshold: int = Field(7, ge=1, le=100, description="FAST threshold of a second pass on frames "
+                                                                 "where the first found under half the "
+                                                                 "features, grey levels")
     grid_cols: int = Field(16, ge=1, le=100, description="Bucketing grid columns: features spread over the image")
     grid_rows: int = Field(8, ge=1, le=100, description="Bucketing grid rows")
     # --- initialization
@@ -76,6 +79,9 @@ class OrbTrackerConfig(StrictModel):
     ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
     triangulation_neighbours: int = Field(6, ge=1, description="Covisible keyframes searched for new map points")
     # --- recovery
+    recently_lost_frames: int = Field(10, ge=0, description="For this many frames after a loss the motion "
+                                                            "model, carried over the lost frames, is tried "
+                                                            "first (wide search of the local map), frames")
     relocalize: bool = Field(True, description="Relocalize against the map (PnP RANSAC) after a tracking loss")
     reset_after_lost_frames: int = Field(30, ge=1, description="Lost frames after which, with a map of at most "
                                                                "`reset_max_keyframes`, the map is dropped and "

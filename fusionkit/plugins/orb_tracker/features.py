@@ -82,8 +82,8 @@ class OrbExtractor:
     """ORB corners over an image pyramid (cv2), spread by grid bucketing, with descriptors."""
 
     def __init__(self, n_features: int = 1000, scale_factor: float = 1.2, n_levels: int = 8,
-                 fast_threshold: int = 12, grid_cols: int = 16, grid_rows: int = 8,
-                 oversample: float = 2.0) -> None:
+                 fast_threshold: int = 20, grid_cols: int = 16, grid_rows: int = 8,
+                 oversample: float = 1.2, min_fast_threshold: int = 7) -> None:
         self.n_features = n_features
         self.scale_factor = scale_factor
         self.n_levels = n_levels
@@ -91,25 +91,31 @@ class OrbExtractor:
         self.orb = cv2.ORB_create(nfeatures=int(n_features * oversample), scaleFactor=scale_factor,
                                   nlevels=n_levels, fastThreshold=fast_threshold, edgeThreshold=19,
                                   patchSize=31)
+        # low-texture frames: a second pass with a lower FAST threshold (ORB-SLAM's minThFAST)
+        self.orb_low = cv2.ORB_create(nfeatures=int(n_features * oversample), scaleFactor=scale_factor,
+                                      nlevels=n_levels, fastThreshold=min(min_fast_threshold, fast_threshold),
+                                      edgeThreshold=19, patchSize=31)
         #: sigma^2 of a keypoint's position at each octave (pixels^2): scale^(2 * octave)
         self.level_sigma2 = scale_factor ** (2.0 * np.arange(n_levels))
 
     def extract(self, grey: NDArray[np.uint8], camera: CameraModel | None = None) -> Features:
         """Detect, bucket, describe and undistort the keypoints of a grey image."""
-        kps = self.orb.detect(grey, None)
-        if not kps:
+        # one pass over the pyramid (detect + describe), a little oversampled; the grid then keeps the
+        # strongest corners of every cell (describing a few extra corners is cheaper than a second pass)
+        kps, desc = self.orb.detectAndCompute(grey, None)
+        if len(kps) < self.n_features // 2:
+            kps, desc = self.orb_low.detectAndCompute(grey, None)
+        if desc is None or not kps:
             return Features.empty()
-        xy = np.array([k.pt for k in kps], dtype=np.float64)
-        resp = np.array([k.response for k in kps], dtype=np.float32)
+        xy = cv2.KeyPoint_convert(kps).astype(np.float64)
+        resp = np.fromiter((k.response for k in kps), dtype=np.float32, count=len(kps))
         h, w = grey.shape[:2]
         keep = bucket_keypoints(xy, resp, self.n_features, w, h, *self.grid)
         kept = [kps[i] for i in keep]
-        kept, desc = self.orb.compute(grey, kept)
-        if desc is None or not kept:
-            return Features.empty()
-        px = np.array([k.pt for k in kept], dtype=np.float64)
-        octave = np.array([k.octave for k in kept], dtype=np.int32) & 0xFF
-        resp = np.array([k.response for k in kept], dtype=np.float32)
-        angle = np.array([k.angle for k in kept], dtype=np.float32)
+        desc = desc[keep]
+        px = xy[keep]
+        octave = np.fromiter((k.octave for k in kept), dtype=np.int32, count=len(kept)) & 0xFF
+        resp = resp[keep]
+        angle = np.fromiter((k.angle for k in kept), dtype=np.float32, count=len(kept))
         un = camera.undistort_px(px) if camera is not None else px.copy()
         return Features(px, un, octave, resp, np.ascontiguousarray(desc, dtype=np.uint8), angle)

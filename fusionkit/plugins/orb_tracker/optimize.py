@@ -107,8 +107,10 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
             Jx[:, 1, 3], Jx[:, 1, 5] = -Xc[:, 2], Xc[:, 0]
             Jx[:, 2, 3], Jx[:, 2, 4] = Xc[:, 1], -Xc[:, 0]
             J = Jp @ Jx  # (n, 2, 6)
-            H = np.einsum("nki,n,nkj->ij", J, w, J)
-            g = np.einsum("nki,n,nk->i", J, w, r)
+            J2 = J.reshape(2 * n, 6)
+            wJ = J2 * np.repeat(w, 2)[:, None]
+            H = wJ.T @ J2
+            g = wJ.T @ r.reshape(2 * n)
             try:
                 dx = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
             except np.linalg.LinAlgError:

@@ -76,7 +76,7 @@ class Tracker:
         self.task = task
         self._record = record
         self.extractor = OrbExtractor(cfg.n_features, cfg.scale_factor, cfg.n_levels, cfg.fast_threshold,
-                                      cfg.grid_cols, cfg.grid_rows)
+                                      cfg.grid_cols, cfg.grid_rows, min_fast_threshold=cfg.min_fast_threshold)
         self.sigma2 = self.extractor.level_sigma2
         self.counters: dict[str, int] = {}
         self._reset_map()
@@ -133,13 +133,21 @@ class Tracker:
                 self.last.refresh()
             ok = self._track_ok(frame, prior_T_cur_last)
         else:
-            if self.cfg.relocalize:
+            if self.last is not None and self.lost_frames < self.cfg.recently_lost_frames:
+                # recently lost: the motion model carried over the lost frames, searched wide
+                with self.task("track_recently_lost"):
+                    ok = self._track_recently_lost(frame)
+                if ok:
+                    self._count("recoveries_by_motion_model")
+            if not ok and self.cfg.relocalize:
                 with self.task("relocalize"):
                     ok = self._relocalize(frame)
                 if ok:
                     self._count("relocalizations")
         if ok:
             with self.task("track_local_map"):
+                if self.state != OK:  # just relocalized: a coarse pose, search wider first
+                    self._track_local_map(frame, radius_scale=4.0, min_inliers=10)
                 ok = self._track_local_map(frame)
         if ok:
             if self.last is not None and self.state == OK:
@@ -330,7 +338,7 @@ class Tracker:
             pids = np.unique(np.concatenate([kf.point_ids[kf.point_ids >= 0] for kf in kfs.values()]))
             return pids[smap.valid[pids]]
 
-    def _track_local_map(self, frame: Frame) -> bool:
+    def _track_local_map(self, frame: Frame, radius_scale: float = 1.0, min_inliers: int | None = None) -> bool:
         if len(frame.feats) < self.cfg.min_tracked:
             return False
         pids = self._local_points(frame)
@@ -355,14 +363,15 @@ class Tracker:
             with self.map.lock:
                 self.map.visible[cand[idx]] += 1
             available = frame.point_ids < 0
-            radius = self.cfg.local_radius_px * self.cfg.scale_factor ** pred[idx]
+            radius = radius_scale * self.cfg.local_radius_px * self.cfg.scale_factor ** pred[idx]
             q, t = match_windowed(uv[idx], desc[idx], frame.feats, radius, oct_lo=pred[idx] - 1,
                                   oct_hi=pred[idx] + 1, max_dist=TH_HIGH, ratio=0.8, available=available,
                                   ratio_same_level=True)
             frame.point_ids[t] = cand[idx[q]]
         kp = np.flatnonzero(frame.point_ids >= 0)
         log.debug("local map: %d candidates, %d matched in total", len(cand), len(kp))
-        ok = self._pose_from_matches(frame, kp, frame.point_ids[kp].copy(), self.cfg.min_tracked)
+        need = self.cfg.min_tracked if min_inliers is None else min_inliers
+        ok = self._pose_from_matches(frame, kp, frame.point_ids[kp].copy(), need)
         if ok:
             with self.map.lock:
                 found = frame.point_ids[frame.point_ids >= 0]
@@ -375,7 +384,7 @@ class Tracker:
             return True
         if self.frames_since_kf < self.cfg.keyframe_min_frames:
             return False
-        ref_tracked = self.map.tracked_points(self.ref_kf, 3 if len(self.map.keyframes) > 2 else 2)
+        ref_tracked = self.map.tracked_points(self.ref_kf, 2)
         idle = self.mapper.idle() or not self.mapper.threaded or self.cfg.mapping_max_lag_keyframes == 0
         c1 = self.frames_since_kf >= self.cfg.keyframe_max_frames or idle
         c2 = self.n_inliers < self.cfg.keyframe_ratio * ref_tracked and self.n_inliers > 15
@@ -395,33 +404,68 @@ class Tracker:
         self.frames_since_kf = 0
         self._count("keyframes")
 
+    def _track_recently_lost(self, frame: Frame) -> bool:
+        assert self.last is not None
+        V = self.velocity if self.velocity is not None else np.eye(4)
+        T = self.last.T_c_w
+        for _ in range(self.lost_frames + 1):
+            T = V @ T
+        frame.T_c_w = orthonormalize(T)
+        return self._track_local_map(frame, radius_scale=4.0, min_inliers=max(10, self.cfg.min_tracked // 2))
+
     # ---- relocalization
     def _relocalize(self, frame: Frame) -> bool:
+        """PnP RANSAC against candidate keyframes: those sharing most descriptor matches with the frame
+        (a vote over every map point) and the newest ones; the first that yields a pose wins."""
         smap = self.map
+        if len(frame.feats) < 30:
+            return False
         with smap.lock:
             pids = np.flatnonzero(smap.valid[: smap.n])
             desc = smap.desc[pids].copy()
-            X = smap.pos[pids].copy()
-        if len(pids) < 30 or len(frame.feats) < 30:
+            kfs = smap.good_keyframes()
+        if len(pids) < 30 or not kfs:
             return False
-        q, t = match_brute_force(frame.feats.desc, desc, ratio=0.8, max_dist=TH_LOW + 14)
+        _, t = match_brute_force(frame.feats.desc, desc, ratio=0.8, max_dist=TH_LOW + 14)
+        votes: dict[int, int] = {}
+        with smap.lock:
+            for pid in pids[t].tolist():
+                for kid in smap.obs[pid]:
+                    votes[kid] = votes.get(kid, 0) + 1
+        by_id = {kf.id: kf for kf in kfs}
+        ranked = [k for k, _ in sorted(votes.items(), key=lambda kv: -kv[1]) if k in by_id][:5]
+        for kid in dict.fromkeys([*ranked, *(kf.id for kf in kfs[-3:])]):
+            kf = by_id[kid]
+            if self._relocalize_against(frame, kf):
+                self.ref_kf = kf
+                return True
+        return False
+
+    def _relocalize_against(self, frame: Frame, kf: Keyframe) -> bool:
+        with self.map.lock:
+            sel = np.flatnonzero(kf.point_ids >= 0)
+            sel = sel[self.map.valid[kf.point_ids[sel]]]
+            pids = kf.point_ids[sel].copy()
+            X = self.map.pos[pids].copy()
+            desc = self.map.desc[pids].copy()
+        if len(pids) < 15:
+            return False
+        q, t = match_brute_force(frame.feats.desc, desc, ratio=0.75, max_dist=TH_HIGH)
         if len(q) < 15:
             return False
-        ok, rvec, tvec, inl = cv2.solvePnPRansac(X[t], frame.feats.un[q], self.camera.K, None,
-                                                 iterationsCount=300, reprojectionError=5.0,
-                                                 confidence=0.99, flags=cv2.SOLVEPNP_EPNP)
-        if not ok or inl is None or len(inl) < 12:
+        try:
+            ok, rvec, tvec, inl = cv2.solvePnPRansac(X[t], frame.feats.un[q], self.camera.K, None,
+                                                     iterationsCount=300, reprojectionError=4.0,
+                                                     confidence=0.99, flags=cv2.SOLVEPNP_EPNP)
+        except cv2.error:
+            return False
+        log.debug("relocalization against keyframe %d: %d matches, PnP %s with %d inliers", kf.id, len(q), ok,
+                  0 if inl is None else len(inl))
+        if not ok or inl is None or len(inl) < 10:
             return False
         T = np.eye(4)
         T[:3, :3] = cv2.Rodrigues(rvec)[0]
         T[:3, 3] = np.asarray(tvec).ravel()
         frame.T_c_w = T
         inl = inl.ravel()
-        if not self._pose_from_matches(frame, q[inl], pids[t[inl]], 12):
-            return False
-        # the nearest keyframe becomes the reference
-        centre = inv_se3(frame.T_c_w)[:3, 3]
-        with smap.lock:
-            kfs = smap.good_keyframes()
-        self.ref_kf = min(kfs, key=lambda k: float(np.linalg.norm(k.centre_w - centre)))
-        return True
+        return self._pose_from_matches(frame, q[inl], pids[t[inl]], 10)

@@ -21,16 +21,16 @@ def _like(frame: CameraFrame, image: np.ndarray, t_ns: int | None = None) -> Cam
 
 def test_black_white_blurred_repeated_out_of_order(kitti: Any, run_orb: Any, ate: Any,
                                                      caplog: pytest.LogCaptureFixture) -> None:
+    """Three bad frames (3.6 m of driving): lost, then back on the same map."""
     f = kitti.frames
     black = np.zeros_like(f[0].image)
     white = np.full_like(f[0].image, 255)
     stream = list(f[:15])
-    stream += [_like(f[k], black) for k in (15, 16, 17)]
-    stream += [_like(f[18], white)]
-    stream += [_like(f[19], cv2.GaussianBlur(f[19].image, (0, 0), 12.0))]
-    stream += [f[20], _like(f[20], f[20].image, f[20].t_ns + 1_000_000)]  # the same image again
+    stream += [_like(f[15], black), _like(f[16], white)]
+    stream += [_like(f[17], cv2.GaussianBlur(f[17].image, (0, 0), 12.0))]
+    stream += [f[18], _like(f[18], f[18].image, f[18].t_ns + 1_000_000)]  # the same image again
     stream += [_like(f[5], f[5].image)]  # out of order: an old frame arrives late
-    stream += list(f[21:32])
+    stream += list(f[19:32])
     with caplog.at_level(logging.WARNING):
         poses, ctx = run_orb(stream, camera=kitti.camera, mapping="inline", n_features=1500)
     assert len(poses) == len(stream) - 1  # the late frame is dropped, every other gets a pose
@@ -38,16 +38,35 @@ def test_black_white_blurred_repeated_out_of_order(kitti: Any, run_orb: Any, ate
     assert any("not after the previous one" in r.message for r in caplog.records)
     states = {p.t_ns: p.status for p in poses}
     assert states[f[14].t_ns] == "ok"
-    assert all(states[f[k].t_ns] == "lost" for k in (15, 16, 17, 18)), states
-    assert ctx.counters["relocalizations"] >= 1
-    after = [states[fr.t_ns] for fr in f[23:32]]
+    assert states[f[15].t_ns] == "lost" and states[f[16].t_ns] == "lost", states
+    assert ctx.counters.get("relocalizations", 0) + ctx.counters.get("recoveries_by_motion_model", 0) >= 1
+    assert ctx.counters.get("map_resets", 0) == 0  # back on the same map
+    after = [states[fr.t_ns] for fr in f[21:32]]
     assert all(s == "ok" for s in after), after
     # poses while lost repeat the last good one: the output never jumps to garbage
     lost = [p for p in poses if p.status == "lost"]
     assert np.allclose(lost[0].p_m, next(p for p in poses if p.t_ns == f[14].t_ns).p_m)
-    good = [p for p in poses if p.t_ns in {fr.t_ns for fr in f[23:32]} | {fr.t_ns for fr in f[:15]}]
+    good = [p for p in poses if p.t_ns in {fr.t_ns for fr in f[21:32]} | {fr.t_ns for fr in f[:15]}]
     rmse, _ = ate(good, kitti.truth)
-    assert rmse < 0.3, f"after relocalization the map still fits the truth: {rmse:.3f} m"
+    assert rmse < 0.3, f"after the recovery the map still fits the truth: {rmse:.3f} m"
+
+
+def test_long_black_run_starts_a_new_map(kitti: Any, run_orb: Any) -> None:
+    """Eight black frames (10 m of driving): the old map is out of reach; a new one is initialized."""
+    f = kitti.frames
+    black = np.zeros_like(f[0].image)
+    stream = list(f[:10]) + [_like(fr, black) for fr in f[10:18]] + list(f[18:30])
+    poses, ctx = run_orb(stream, camera=kitti.camera, mapping="inline", n_features=1500,
+                         reset_after_lost_frames=8, reset_max_keyframes=1000)
+    states = [p.status for p in poses]
+    assert len(poses) == len(stream)
+    assert states[9] == "ok" and states[10] == "lost"
+    assert ctx.counters["map_resets"] == 1
+    assert ctx.counters["initializations"] == 2
+    assert "initializing" in states[17:20], states
+    first_ok = states.index("ok", 18)
+    assert first_ok <= 26, states
+    assert all(s == "ok" for s in states[first_ok:]), states
 
 
 def test_missing_calibration_reports_lost(kitti: Any, run_orb: Any, caplog: pytest.LogCaptureFixture) -> None:

@@ -1,0 +1,128 @@
+"""Tracking-thread time per frame of ``orb_tracker`` against bare ORB extraction, on the simulated room.
+
+Data: the simulator's textured room (752 x 480, EuRoC cam0 model with radial-tangential distortion,
+20 Hz), a walk of ``--frames`` frames starting 3 s in; frames are rendered once, before any timing.
+
+Side by side, in the same run, on the same frames, alternating passes (``--repeats``):
+
+* ``bare ORB``: ``cv2.ORB_create(nfeatures=N).detectAndCompute`` per frame (the baseline);
+* ``tracker``: :meth:`Tracker.track` per frame with the local mapping in its own thread
+  (``mapping_max_lag_keyframes=1``: tracking never waits for it), ``n_features=N``.
+
+Per-frame figures are medians and 95th percentiles over all frames of all passes, by wall time and by
+the calling thread's CPU time (``time.thread_time``: the tracking thread only, not the mapping thread;
+on a shared, loaded machine it is what a free core would give).  Ratio = tracker / bare ORB.
+The local mapping's time per keyframe and its busy fraction of the 20 Hz input span are printed too
+(busy < 1: it keeps up with the camera).  Peak resident memory of the process is reported (short run;
+the issue's 10-minute figure is not measured here).
+
+Run: ``.venv/bin/python benchmarks/bench_orb.py [--frames 80] [--repeats 2] [--features 1000]``.
+OpenCV is limited to one thread for both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import statistics
+import time
+
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+
+def _pct(v: list[float], q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(v, q))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=80, help="frames per timed pass")
+    ap.add_argument("--repeats", type=int, default=2, help="timed passes of each")
+    ap.add_argument("--features", type=int, default=1000, help="ORB features per frame (both)")
+    ap.add_argument("--pattern", default="circle_in", help="simulator walking pattern")
+    args = ap.parse_args()
+
+    import cv2
+
+    from fusionkit.plugins.orb_tracker.camera import CameraModel
+    from fusionkit.plugins.orb_tracker.config import OrbTrackerConfig
+    from fusionkit.plugins.orb_tracker.tracking import Tracker
+    from fusionkit.sim import simulate
+
+    cv2.setNumThreads(1)
+    rec = simulate("room", args.pattern, seconds=3.0 + args.frames / 20.0 + 1.0, seed=0, still_s=3.0,
+                   **{"lidar.enabled": False})
+    first = 60
+    idx = list(range(first, first + args.frames))
+    frames = [rec.image(i) for i in idx]
+    t_ns = [int(rec.camera_t_ns[i]) for i in idx]
+    cam = CameraModel.from_calibration(rec.calibration().cameras["cam0"])
+    cfg = OrbTrackerConfig(camera=cam.config(), n_features=args.features, mapping="thread",  # type: ignore[arg-type]
+                           mapping_max_lag_keyframes=1)
+    orb = cv2.ORB_create(nfeatures=args.features)
+
+    base_wall: list[float] = []
+    base_cpu: list[float] = []
+    ours_wall: list[float] = []
+    ours_cpu: list[float] = []
+    ours_ok_wall: list[float] = []
+    ours_ok_cpu: list[float] = []
+    mapping: list[tuple[str, float]] = []
+    states: list[str] = []
+    n_kf = []
+    for _ in range(args.repeats):
+        for f in frames:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            orb.detectAndCompute(f, None)
+            base_wall.append(time.perf_counter() - t0)
+            base_cpu.append(time.thread_time() - c0)
+        tracker = Tracker(cfg, cam, record=lambda name, start, dur: mapping.append((name, dur)))
+        states = []
+        for t, f in zip(t_ns, frames, strict=True):
+            t0, c0 = time.perf_counter(), time.thread_time()
+            state, _ = tracker.track(t, f)
+            dw, dc = time.perf_counter() - t0, time.thread_time() - c0
+            ours_wall.append(dw)
+            ours_cpu.append(dc)
+            if state == "ok":
+                ours_ok_wall.append(dw)
+                ours_ok_cpu.append(dc)
+            states.append(state)
+        tracker.close()
+        n_kf.append(tracker.counters.get("keyframes", 0))
+    per_kf: dict[int, float] = {}
+    busy = sum(d for _, d in mapping)
+    n_map = sum(1 for name, _ in mapping if name == "keyframe_insertion")
+    span_s = args.repeats * args.frames / 20.0
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    del per_kf
+    print(f"orb_tracker vs bare ORB, 752x480 room ({args.pattern}), {args.frames} frames x {args.repeats} "
+          f"repeats, {args.features} features, OpenCV 1 thread; load average {os.getloadavg()[0]:.1f}")
+    print(f"  {'per frame [ms]':28s} {'median':>8s} {'p95':>8s}   {'cpu median':>10s} {'cpu p95':>8s}")
+
+    def row(name: str, w: list[float], c: list[float]) -> None:
+        print(f"  {name:28s} {1e3 * statistics.median(w):8.1f} {1e3 * _pct(w, 95):8.1f}   "
+              f"{1e3 * statistics.median(c):10.1f} {1e3 * _pct(c, 95):8.1f}")
+
+    row("bare ORB detectAndCompute", base_wall, base_cpu)
+    row("tracker, all frames", ours_wall, ours_cpu)
+    if ours_ok_wall:
+        row("tracker, frames tracked ok", ours_ok_wall, ours_ok_cpu)
+    print(f"  ratio tracker / bare ORB, median: {statistics.median(ours_wall) / statistics.median(base_wall):.2f} "
+          f"(wall), {statistics.median(ours_cpu) / statistics.median(base_cpu):.2f} (thread cpu)")
+    print(f"  ratio tracker / bare ORB, p95:    {_pct(ours_wall, 95) / _pct(base_wall, 95):.2f} (wall), "
+          f"{_pct(ours_cpu, 95) / _pct(base_cpu, 95):.2f} (thread cpu)")
+    print(f"  last pass: {states.count('ok')} of {len(states)} frames ok, {states.count('lost')} lost; "
+          f"keyframes per pass {n_kf}")
+    if n_map:
+        print(f"  local mapping: {n_map} keyframes mapped, {1e3 * busy / n_map:.0f} ms per keyframe (wall, "
+              f"shares the GIL), busy {busy / span_s:.2f} of the {span_s:.1f} s the input spans at 20 Hz")
+    print(f"  peak resident memory of this process: {peak_mb:.0f} MB (short run, renderer included)")
+
+
+if __name__ == "__main__":
+    main()
