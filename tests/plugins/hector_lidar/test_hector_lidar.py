@@ -125,9 +125,12 @@ def test_grid_rays_clear_and_hit_and_grow() -> None:
 # -- matching -----------------------------------------------------------------------------------------
 
 
-def test_gauss_newton_recovers_a_small_offset_with_a_tight_covariance() -> None:
+@pytest.mark.parametrize("field_sigma", [0.0, 1.5])  # occupancy (Hector), likelihood field
+def test_gauss_newton_recovers_a_small_offset_with_a_tight_covariance(field_sigma: float) -> None:
     truth = np.array([0.2, 0.1, 0.05])
     g = room_grid(np.array([0.0, 0.0, 0.0]))
+    for lvl in g.levels:
+        lvl.field_sigma_cells = field_sigma
     pts = scan_points(truth, noise=0.005, seed=7)
     res = match_scan(g, truth + np.array([0.15, -0.12, 0.06]), pts, 10)
     err = relative(truth, res.xi)
@@ -182,6 +185,36 @@ def test_node_tracks_a_room_walk_and_reports_covariance() -> None:
         assert est.p_m[2] == 0.0 and est.quat_xyzw[0] == 0.0 and est.quat_xyzw[1] == 0.0
         assert est.covariance is not None and np.all(np.linalg.eigvalsh(est.covariance) > 0)
     assert ctx.counters["scans_matched"] == len(poses)
+
+
+def test_pose_prior_carries_the_matcher_over_a_jump() -> None:
+    # 1.2 m and 50 deg between scans, no correlative search: only the prior's motion gets it right
+    poses = [np.array([-2.0, -0.5, 0.0]), np.array([-2.0, -0.5, 0.1]), np.array([-0.9, 0.0, 0.97])]
+    scans = []
+    for k, xi in enumerate(poses):
+        a0, inc, r = raycast(xi, noise=0.005, seed=k)
+        scans.append(LaserScan(k * 100_000_000, a0, inc, r, 0.1, 30.0))
+
+    def prior(k: int) -> PoseEstimate:  # odometry in its own frame: offset and rotated by 0.3 rad
+        x, y, th = poses[k]
+        c, s = np.cos(0.3), np.sin(0.3)
+        p = np.array([c * x - s * y + 5.0, s * x + c * y - 1.0, 0.0])
+        return PoseEstimate(k * 100_000_000, p, np.array([0, 0, np.sin((th + 0.3) / 2), np.cos((th + 0.3) / 2)]))
+
+    def last_error(with_prior: bool) -> float:
+        recs: list[tuple[str, Record]] = []
+        for k, sc in enumerate(scans):
+            if with_prior:
+                recs.append(("prior", prior(k)))
+            recs.append(("laser", sc))
+        out, _, _ = _run(recs, search="never", motion_model="static")
+        est = [np.array([p.p_m[0], p.p_m[1], 2 * np.arctan2(p.quat_xyzw[2], p.quat_xyzw[3])]) for p in out]
+        d_est = relative(est[0], est[-1])
+        d_true = relative(poses[0], poses[-1])
+        return float(np.hypot(*(d_est - d_true)[:2]))
+
+    assert last_error(with_prior=True) < 0.03
+    assert last_error(with_prior=False) > 0.2
 
 
 def test_bad_scans_are_skipped_counted_and_the_run_goes_on(caplog: pytest.LogCaptureFixture) -> None:
