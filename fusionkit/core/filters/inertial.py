@@ -58,6 +58,7 @@ class ImuInput:
 
     gyro_rad_s: F
     accel_m_s2: F
+    gyro_saturated: bool = False  #: a reading at the gyro's limit: the true rate is unknown beyond it
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,7 @@ class ImuNoise:
     gyro_random_walk: float = 1.9e-5  #: rad/s^2/sqrt(Hz)
     scale_random_walk: float = 0.0  #: (visual units per metre)/sqrt(s)
     map_random_walk: float = 0.0  #: m/sqrt(s) and rad/sqrt(s) on every vmap block
+    saturated_rate_std: float = 5.0  #: rad/s, the rate error assumed while the gyro reads its limit
 
 
 class ImuProcessModel:
@@ -125,10 +127,14 @@ class ImuProcessModel:
         return Fm
 
     def noise(self, x: State, u: ImuInput, dt: float) -> F:
-        if dt == self._q_dt:
-            return self._q
-        self._q = self._noise(dt)
-        self._q_dt = dt
+        if dt != self._q_dt:
+            self._q = self._noise(dt)
+            self._q_dt = dt
+        if u.gyro_saturated:
+            Q = self._q.copy()
+            ith = np.arange(3) + self._ith
+            Q[ith, ith] += (self.noise_params.saturated_rate_std * dt) ** 2
+            return Q
         return self._q
 
     def _noise(self, dt: float) -> F:

@@ -111,6 +111,10 @@ class FusionConfig(StrictModel):
     gyro_noise_density: float = Field(1.7e-4, gt=0, description="Gyro white noise, rad/s/sqrt(Hz)")
     accel_random_walk: float = Field(3.0e-3, gt=0, description="Accelerometer bias random walk, m/s^3/sqrt(Hz)")
     gyro_random_walk: float = Field(1.9e-5, gt=0, description="Gyro bias random walk, rad/s^2/sqrt(Hz)")
+    gyro_limit_rad_s: float | None = Field(None, gt=0, description="Gyro full scale, rad/s: a sample with a "
+                                           "component at 99 % of it is saturated; its rotation then gets "
+                                           "saturated_rate_std of process noise (counted); None: never")
+    saturated_rate_std_rad_s: float = Field(5.0, gt=0, description="Rate error assumed while saturated, rad/s")
     imu_average_samples: int = Field(1, ge=1, le=50, description="Causal moving average over this many IMU "
                                      "samples before the filter sees them (vibration; delays the signal by "
                                      "(n-1)/2 samples); 1: off")

@@ -97,7 +97,8 @@ class FusionEkf:
         self.ctx = ctx
         self.layout = imu_state_layout(config.max_visual_maps)
         self.noise = ImuNoise(config.accel_noise_density, config.gyro_noise_density, config.accel_random_walk,
-                              config.gyro_random_walk, config.scale_random_walk)
+                              config.gyro_random_walk, config.scale_random_walk,
+                              saturated_rate_std=config.saturated_rate_std_rad_s)
         self.T_imu_sensor: dict[str, F] = {}
         for port, src in config.sources.items():
             self.T_imu_sensor[port] = self._extrinsic(port, src)
@@ -253,7 +254,11 @@ class FusionEkf:
             self._avg.append((gyro, accel))
             gyro = np.mean([a[0] for a in self._avg], axis=0)
             accel = np.mean([a[1] for a in self._avg], axis=0)
-        if eng.imu(rec.t_ns, gyro, accel) == "too_old":
+        lim = self.c.gyro_limit_rad_s
+        saturated = lim is not None and bool(np.any(np.abs(rec.gyro_rad_s) >= 0.99 * lim))
+        if saturated:
+            self.ctx.count("gyro_saturated_samples")
+        if eng.imu(rec.t_ns, gyro, accel, saturated) == "too_old":
             self.ctx.count("imu_too_old")
             return
         if self.c.zupt.enabled:

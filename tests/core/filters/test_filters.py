@@ -203,3 +203,16 @@ def test_joseph_update_keeps_covariance_symmetric_positive() -> None:
 def test_bad_covariance_shape() -> None:
     with pytest.raises(ValueError, match=r"P has shape \(3, 3\), expected \(22, 22\)"):
         ErrorStateEKF(State(imu_state_layout()), np.eye(3))
+
+
+def test_saturated_gyro_sample_adds_rotation_noise() -> None:
+    lay = imu_state_layout(n_visual_maps=0)
+    model = ImuProcessModel(lay, ImuNoise(saturated_rate_std=5.0))
+    u = ImuInput(np.array([8.5, 0.0, 0.0]), np.array([0.0, 0.0, 9.81]))
+    u_sat = ImuInput(u.gyro_rad_s, u.accel_m_s2, gyro_saturated=True)
+    x = State(lay)
+    q, q_sat = model.noise(x, u, 0.005), model.noise(x, u_sat, 0.005)
+    ith = lay.slice("R")
+    np.testing.assert_allclose(np.diag(q_sat[ith, ith]) - np.diag(q[ith, ith]), (5.0 * 0.005) ** 2)
+    np.testing.assert_array_equal(np.delete(np.delete(q_sat - q, np.arange(6, 9), 0), np.arange(6, 9), 1), 0.0)
+    assert model.noise(x, u, 0.005) is q  # the cached matrix was not changed in place
