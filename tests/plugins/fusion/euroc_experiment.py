@@ -24,6 +24,7 @@ GYRO_N = 1.6968e-4  #: EuRoC imu0/sensor.yaml
 SIGMA: list[float] = []  #: sqrt(P) of the scale after each visual update (diagnostics)
 AVG_N = 10  #: IMU moving average, samples
 ACC_N = 0.02  #: accelerometer white noise used by the filter, m/s^2/sqrt(Hz)
+BASELINE_M: float | None = None  #: init.scale_baseline_m (None: tie the map at its first pose)
 SCALE = 0.37  #: visual units per metre of the stand-in tracker
 
 
@@ -56,7 +57,8 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
         "accel_random_walk": 3.0e-3, "gyro_random_walk": 1.9393e-5,
         "max_visual_maps": 1, "imu_average_samples": AVG_N,
         "init": {"mode": "static", "static_samples": 200, "visual_still_window_s": STILL_S,
-                 "scale": 1.0, "scale_std": 1.0, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01},
+                 "scale": 1.0, "scale_std": 1.0, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01,
+                 "scale_baseline_m": BASELINE_M},
         "sources": {"pose_vis": {"model": "visual_pose", "measures": MEASURES,
                                  "position_std_m": 0.01, "rotation_std_rad": 0.03}},
     })
