@@ -12,7 +12,8 @@ Printed, measured in this one run on the same scans:
 * ``bare grid update``: only integrating every scan into the three-level grid at the true pose.
 
 With ``--carmen``: the ATE RMSE (after SE2 alignment) on each CARMEN log with configs/lidar_hector.yaml's
-matcher settings, and scans per second there (long: minutes per log).
+matcher settings, and scans per second there (long: minutes per log; Freiburg 079 about ten).
+``--odometry-noise 0.05`` adds a simulated wheel-odometry prior (a what-if, not scan matching alone).
 """
 
 from __future__ import annotations
@@ -68,6 +69,10 @@ def main() -> None:
     ap.add_argument("--scans", type=int, default=400)
     ap.add_argument("--beams", type=int, default=1080)
     ap.add_argument("--carmen", type=Path, default=None, help="folder with the CARMEN logs (ATE per log)")
+    ap.add_argument("--odometry-noise", type=float, default=None,
+                    help="CARMEN only: also feed a simulated odometry prior, the reference's scan-to-scan "
+                         "motion with this relative noise (e.g. 0.05) -- NOT scan matching alone")
+    ap.add_argument("--logs", default="intel,freiburg-079,csail", help="CARMEN logs to run, comma separated")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     poses = walk(args.scans)
@@ -92,39 +97,62 @@ def main() -> None:
     for name, tt, err in rows:
         print(f"{name:32s} {n / tt:9.1f} {t / tt:14.2f} {err:16.4f}")
     if args.carmen is not None:
-        carmen(args.carmen)
+        carmen(args.carmen, args.logs.split(","), args.odometry_noise)
 
 
-def carmen(folder: Path) -> None:
+def carmen(folder: Path, logs: list[str], odometry_noise: float | None) -> None:
     import yaml
 
     from fusionkit.core.node import NodeContext
+    from fusionkit.core.types import PoseEstimate
     from fusionkit.plugins.carmen.config import CarmenConfig
     from fusionkit.plugins.carmen.reader import CarmenReader
     from fusionkit.plugins.hector_lidar.node import HectorLidar
+    from fusionkit.plugins.hector_lidar.slam import compose, relative
 
     cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "lidar_hector.yaml").read_text())
     params = cfg["nodes"]["hector"]["params"]
-    for name in ("intel", "freiburg-079", "csail"):
+    if odometry_noise is not None:
+        print(f"with a simulated odometry prior: reference motion + {odometry_noise:.0%} noise (+1 cm, 0.5 deg)")
+    for name in logs:
         reader = CarmenReader(str(folder / f"{name}-corrected.log.gz"), CarmenConfig())
         out: list = []
         ctx = NodeContext("hector", lambda port, rec, out=out: out.append(rec))
         for parent, child, T in reader.frames():
             ctx.tree.set_static(parent, child, T)
         node = HectorLidar("hector", HectorConfig(**params), ctx)
-        truth = {p.t_ns: p.p_m[:2] for p in reader.iter_stream("scan_pose")}
+        ref = list(reader.iter_stream("scan_pose"))
+        truth = {p.t_ns: p.p_m[:2] for p in ref}
+        rng = np.random.default_rng(0)
+        xy_yaw = [np.array([p.p_m[0], p.p_m[1], 2 * np.arctan2(p.quat_xyzw[2], p.quat_xyzw[3])]) for p in ref]
+        odo = xy_yaw[0].copy()
+        odo_track: list[np.ndarray] = []
         t0 = time.perf_counter()
-        for scan in reader.iter_stream("laser"):
+        for k, scan in enumerate(reader.iter_stream("laser")):
+            if odometry_noise is not None:
+                d = relative(xy_yaw[max(k - 1, 0)], xy_yaw[k])
+                sig = odometry_noise * np.abs(d) + np.array([0.01, 0.01, np.radians(0.5)])
+                odo = compose(odo, d + rng.normal(0.0, sig))
+                odo_track.append(odo[:2].copy())
+                q = np.array([0.0, 0.0, np.sin(odo[2] / 2), np.cos(odo[2] / 2)])
+                node.process("prior", PoseEstimate(scan.t_ns, np.array([odo[0], odo[1], 0.0]), q))
             node.process("laser", scan)
         dt = time.perf_counter() - t0
-        E = np.array([p.p_m[:2] for p in out])
-        R = np.array([truth[p.t_ns] for p in out])
-        me, mr = E.mean(0), R.mean(0)
-        U, _, Vt = np.linalg.svd((E - me).T @ (R - mr))
-        Rot = Vt.T @ np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
-        err = np.linalg.norm((E - me) @ Rot.T + mr - R, axis=1)
+        err = ate_errors(np.array([p.p_m[:2] for p in out]), np.array([truth[p.t_ns] for p in out]))
+        extra = ""
+        if odo_track:
+            odo_err = ate_errors(np.array(odo_track), np.array([p[:2] for p in xy_yaw]))
+            extra = f"; the odometry prior alone: {np.sqrt(np.mean(odo_err**2)):.3f} m"
         print(f"{name}: {len(out)} scans, ATE RMSE {np.sqrt(np.mean(err**2)):.3f} m (max {err.max():.3f}), "
-              f"{len(out) / dt:.1f} scans/s")
+              f"{len(out) / dt:.1f} scans/s{extra}")
+
+
+def ate_errors(E: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Position errors (m) of ``E`` against ``R`` (N, 2) after the best rigid 2-D alignment (Umeyama)."""
+    me, mr = E.mean(0), R.mean(0)
+    U, _, Vt = np.linalg.svd((E - me).T @ (R - mr))
+    Rot = Vt.T @ np.diag([1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+    return np.asarray(np.linalg.norm((E - me) @ Rot.T + mr - R, axis=1))
 
 
 if __name__ == "__main__":
