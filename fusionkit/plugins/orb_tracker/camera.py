@@ -75,7 +75,8 @@ class CameraModel:
         if self.model == "fisheye":
             out = cv2.fisheye.undistortPoints(src, self.K, self.distortion.reshape(4, 1), P=self.K)
         else:
-            out = cv2.undistortPoints(src, self.K, self.distortion, P=self.K)
+            crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)  # strong radial terms need it
+            out = cv2.undistortPoints(src, self.K, self.distortion, None, None, self.K, crit)
         return np.asarray(out, dtype=np.float64).reshape(-1, 2)
 
     def distort_px(self, px_ideal: Arr) -> Arr:

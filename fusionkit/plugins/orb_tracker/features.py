@@ -88,15 +88,16 @@ class OrbExtractor:
         self.scale_factor = scale_factor
         self.n_levels = n_levels
         self.grid = (grid_cols, grid_rows)
-        self.orb = cv2.ORB_create(nfeatures=int(n_features * oversample), scaleFactor=scale_factor,
-                                  nlevels=n_levels, fastThreshold=fast_threshold, edgeThreshold=19,
-                                  patchSize=31)
+        self.orb = cv2.ORB_create(  # type: ignore[attr-defined]
+            nfeatures=int(n_features * oversample), scaleFactor=scale_factor, nlevels=n_levels,
+            fastThreshold=fast_threshold, edgeThreshold=19, patchSize=31)
         # low-texture frames: a second pass with a lower FAST threshold (ORB-SLAM's minThFAST)
-        self.orb_low = cv2.ORB_create(nfeatures=int(n_features * oversample), scaleFactor=scale_factor,
-                                      nlevels=n_levels, fastThreshold=min(min_fast_threshold, fast_threshold),
-                                      edgeThreshold=19, patchSize=31)
+        self.orb_low = cv2.ORB_create(  # type: ignore[attr-defined]
+            nfeatures=int(n_features * oversample), scaleFactor=scale_factor, nlevels=n_levels,
+            fastThreshold=min(min_fast_threshold, fast_threshold), edgeThreshold=19, patchSize=31)
         #: sigma^2 of a keypoint's position at each octave (pixels^2): scale^(2 * octave)
-        self.level_sigma2 = scale_factor ** (2.0 * np.arange(n_levels))
+        self.level_sigma2: NDArray[np.float64] = np.asarray(scale_factor ** (2.0 * np.arange(n_levels)),
+                                                            dtype=np.float64)
 
     def extract(self, grey: NDArray[np.uint8], camera: CameraModel | None = None) -> Features:
         """Detect, bucket, describe and undistort the keypoints of a grey image."""
@@ -107,7 +108,7 @@ class OrbExtractor:
             kps, desc = self.orb_low.detectAndCompute(grey, None)
         if desc is None or not kps:
             return Features.empty()
-        xy = cv2.KeyPoint_convert(kps).astype(np.float64)
+        xy = cv2.KeyPoint_convert(kps).astype(np.float64)  # type: ignore[attr-defined]
         resp = np.fromiter((k.response for k in kps), dtype=np.float32, count=len(kps))
         h, w = grey.shape[:2]
         keep = bucket_keypoints(xy, resp, self.n_features, w, h, *self.grid)

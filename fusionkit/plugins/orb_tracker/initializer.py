@@ -11,6 +11,7 @@ little parallax is reported as a reason and the caller tries again on the next f
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -23,7 +24,7 @@ from fusionkit.plugins.orb_tracker.optimize import triangulate
 
 __all__ = ["InitResult", "match_for_init", "reconstruct", "score_models"]
 
-Arr = NDArray[np.float64]
+Arr = NDArray[Any]
 CHI2_1DOF = 3.841
 CHI2_2DOF = 5.991
 

@@ -145,10 +145,11 @@ class BAProblem:
     inv_sigma: Arr  # (M,)
 
 
-def solve_local_ba_scipy(prob: BAProblem, K: Arr, *, max_nfev: int = 15,
-                   should_stop: object = None) -> tuple[Arr, Arr, NDArray[np.bool_]]:
+def solve_local_ba_scipy(prob: BAProblem, K: Arr, *, max_nfev: int = 15, sparse: bool = True,
+                         should_stop: object = None) -> tuple[Arr, Arr, NDArray[np.bool_]]:
     """Refine free poses and all points with scipy's sparse trust-region least squares (Huber loss).
 
+    ``sparse=False`` uses a dense Jacobian and an exact trust-region solve (small problems, as a reference).
     Parameters: per free keyframe a rotation vector ``phi`` (``R = exp(phi) R0``) and its translation;
     per point its 3 coordinates.  The Jacobian is finite-differenced with ``jac_sparsity`` (each
     residual depends on one pose and one point), so a handful of column groups suffice.
@@ -204,9 +205,9 @@ def solve_local_ba_scipy(prob: BAProblem, K: Arr, *, max_nfev: int = 15,
             if should_stop():
                 raise StopIteration
 
-    res = least_squares(residuals, x0, jac="2-point", jac_sparsity=sparsity, method="trf", loss="huber",
-                        f_scale=float(np.sqrt(CHI2_2DOF)), x_scale="jac", max_nfev=max_nfev,
-                        tr_solver="lsmr", xtol=1e-6, ftol=1e-6, callback=callback)
+    res = least_squares(residuals, x0, jac="2-point", jac_sparsity=sparsity if sparse else None, method="trf",
+                        loss="huber", f_scale=float(np.sqrt(CHI2_2DOF)), x_scale="jac", max_nfev=max_nfev,
+                        tr_solver="lsmr" if sparse else "exact", xtol=1e-10, ftol=1e-10, callback=callback)
     R, t, pts = unpack(res.x)
     poses = prob.poses.copy()
     poses[:, :3, :3] = R

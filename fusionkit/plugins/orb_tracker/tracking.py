@@ -293,7 +293,7 @@ class Tracker:
         uv, z = project_points(frame.T_c_w, X, self.camera.K)
         octv = last.feats.octave[sel].astype(np.int64)
         for factor in (1.0, 2.0):
-            radius = self.cfg.search_radius_px * factor * self.cfg.scale_factor ** octv
+            radius = np.asarray(self.cfg.search_radius_px * factor * self.cfg.scale_factor ** octv, dtype=np.float64)
             q, t = match_windowed(uv, last.feats.desc[sel], frame.feats, radius, oct_lo=octv - 1,
                                   oct_hi=octv + 1, max_dist=TH_HIGH, ratio=np.inf)
             keep = z[q] > 0
