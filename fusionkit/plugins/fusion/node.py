@@ -23,7 +23,7 @@ from fusionkit.core.filters.measurements import (
 from fusionkit.core.mapstore import MapSession, MapTie, load_session, save_session
 from fusionkit.core.node import NodeContext
 from fusionkit.core.state import State, imu_state_layout
-from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, Record, TwistEstimate
+from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, Record, TwistEstimate, VelocitySync
 from fusionkit.errors import ConfigError, FusionkitError
 from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
 from fusionkit.plugins.fusion.engine import FusionEngine, Measurement
@@ -82,14 +82,16 @@ class FusionEkf:
 
     Inputs: ``imu`` and any number of measurement ports named ``pose*`` / ``gps*`` / ``twist*``, each
     described under ``sources`` (model, fused dimensions by name, noise, gate, timeout).  Outputs:
-    ``odom`` (continuous) and ``map`` (takes every update), both with a 6x6 covariance.
+    ``odom`` (continuous) and ``map`` (takes every update), both with a 6x6 covariance; ``twist`` (body
+    velocity and rate, body frame) and ``control`` (VelocitySync of the world velocity, for the dead
+    reckoning's velocity sync).
     """
 
     plugin_name: ClassVar[str] = "fusion_ekf"
     kind: ClassVar[str] = "estimator"
     Config: ClassVar[type[FusionConfig]] = FusionConfig
     inputs: ClassVar[dict[str, str]] = {"imu": "imu", "pose*": "pose", "gps*": "gps", "twist*": "twist"}
-    outputs: ClassVar[dict[str, str]] = {"odom": "pose", "map": "pose"}
+    outputs: ClassVar[dict[str, str]] = {"odom": "pose", "map": "pose", "twist": "twist", "control": "control"}
 
     def __init__(self, name: str, config: FusionConfig, ctx: NodeContext) -> None:
         self.name = name
@@ -529,6 +531,19 @@ class FusionEkf:
                                            cov, status))
         self.ctx.emit("map", PoseEstimate(t_ns, x["p"].copy(), q_map, self.c.map_frame, self.c.body_frame,
                                           cov.copy(), status))
+        # the body's velocity and rate in the body frame (ROS twist convention), and the world velocity
+        # as a VelocitySync for the dead reckoning (a control stream may feed back upstream)
+        lay = self.layout
+        iv = lay.slice("v")
+        P_v = np.asarray(eng.flt.P[iv, iv])
+        Rt = x["R"].T
+        w = (eng.u.gyro_rad_s - x["bg"]) if eng.u is not None else np.zeros(3)
+        cov_tw = np.zeros((6, 6))
+        cov_tw[:3, :3] = Rt @ P_v @ Rt.T
+        ig = lay.slice("bg")
+        cov_tw[3:, 3:] = np.asarray(eng.flt.P[ig, ig]) + np.eye(3) * self.c.gyro_noise_density**2
+        self.ctx.emit("twist", TwistEstimate(t_ns, Rt @ x["v"], w, self.c.body_frame, self.c.body_frame, cov_tw))
+        self.ctx.emit("control", VelocitySync(t_ns, x["v"].copy(), P_v.copy(), self.c.map_frame))
 
     def close(self) -> None:
         if self.engine is None:

@@ -100,7 +100,8 @@ def test_timeout_predicts_only_and_counts() -> None:
     statuses = [rec.status for port, rec in out if port == "map"]
     assert statuses[-1] == "predict_only" and "ok" in statuses
     # covariance on every pose
-    assert all(isinstance(rec, PoseEstimate) and rec.covariance is not None for _, rec in out)
+    poses = [rec for port, rec in out if port in ("map", "odom")]
+    assert poses and all(isinstance(rec, PoseEstimate) and rec.covariance is not None for rec in poses)
 
 
 def test_odom_never_jumps_map_does() -> None:
@@ -291,3 +292,23 @@ nodes:
 """
     with pytest.raises(ConfigError, match=r"nodes\.fusion\.params\.gyro_noise_density"):
         fk_pipeline(text)
+
+
+def test_twist_and_velocity_sync_outputs() -> None:
+    from fusionkit.core.types import TwistEstimate, VelocitySync
+
+    node, out, _ = _node(MOCAP, zupt={"enabled": False})
+    for k in range(300):
+        t = k * 5_000_000
+        moving = k >= 100  # after the static start (50 samples)
+        node.process("imu", ImuSample(t, np.array([0.0, 0.0, 0.2 if moving else 0.0]),
+                                      G + (np.array([0.5, 0.0, 0.0]) if moving else 0.0)))
+    tw = [r for p, r in out if p == "twist"]
+    vs = [r for p, r in out if p == "control"]
+    assert tw and vs and len(tw) == len(vs) == len([r for p, r in out if p == "map"])
+    assert isinstance(tw[-1], TwistEstimate) and isinstance(vs[-1], VelocitySync)
+    last_map = [r for p, r in out if p == "map"][-1]
+    R = last_map.matrix()[:3, :3]
+    np.testing.assert_allclose(R @ tw[-1].linear_m_s, vs[-1].velocity_m_s, atol=1e-12)  # body vs world
+    assert np.linalg.norm(tw[-1].linear_m_s) > 0.4  # 0.5 m/s^2 for 1 s
+    np.testing.assert_allclose(tw[-1].angular_rad_s, [0.0, 0.0, 0.2], atol=1e-9)  # gyro bias 0 after start
