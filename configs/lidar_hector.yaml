@@ -36,7 +36,10 @@ nodes:
       search_step_rad: 0.02            # rotation step of the search, radians
       search_candidates: 4             # Gauss-Newton runs from the 4 best distinct seeds; best match wins
       search_motion_penalty: 0.1       # score (0..1) lost per metre / radian away from the prediction
-      motion_model: constant_velocity  # prediction: repeat the last scan-to-scan motion
+      motion_model: mean_forward       # prediction: move on by the mean translation of the last
+                                       # motion_window scans, no turn (sparse logs: the last single step
+                                       # is often a turn in place, a bad guess for the next one)
+      motion_window: 20                # scans averaged (Intel/CSAIL: 20 and 40 worked, 5 and 10 did not)
       attitude: "off"                  # (quoted: YAML reads a bare off as false) a wheeled robot: the scanner is level, no IMU in the log
       write_map: true                  # map.pgm / map.yaml / map.png in the run directory
       map_frame: map                   # poses are T_map_base_link

@@ -54,9 +54,11 @@ class HectorConfig(StrictModel):
                                    "many distinct best poses; the best final match wins")
     search_motion_penalty: float = Field(0.02, ge=0, description="Search score lost per metre and radian away "
                                          "from the prediction (score is 0..1)")
-    motion_model: Literal["constant_velocity", "static"] = Field(
-        "constant_velocity", description="Prediction without a prior: repeat the last scan-to-scan motion, or "
-                                         "stay put")
+    motion_model: Literal["constant_velocity", "static", "mean_forward"] = Field(
+        "constant_velocity", description="Prediction without a prior: repeat the last scan-to-scan motion; stay "
+                                         "put; or move on by the mean translation of the last motion_window "
+                                         "scans without turning")
+    motion_window: int = Field(5, ge=1, le=100, description="Scans averaged by motion_model mean_forward")
     prior_timeout_s: float = Field(0.5, gt=0, description="A prior pose older than this at scan time is not used, s")
     # -- attitude compensation -------------------------------------------------------------------------
     attitude: Literal["auto", "imu", "off"] = Field(

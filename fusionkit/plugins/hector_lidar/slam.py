@@ -64,6 +64,7 @@ class HectorSlam:
                                  config.likelihood_sigma_cells if config.match_field == "likelihood" else 0.0)
         self.xi: FloatArray | None = None
         self.prev_xi: FloatArray | None = None
+        self._steps: list[FloatArray] = []  # recent scan-to-scan motions, body frame
         self._map_xi: FloatArray | None = None
         self._initial = np.zeros(3) if initial_pose is None else np.asarray(initial_pose, dtype=np.float64)
         self._hits = HitMapCache(config.search_blur_cells)
@@ -76,6 +77,10 @@ class HectorSlam:
             return self._initial.copy()
         if self.c.motion_model == "constant_velocity" and self.prev_xi is not None:
             return compose(self.xi, relative(self.prev_xi, self.xi))
+        if self.c.motion_model == "mean_forward" and self._steps:
+            # the mean recent translation, no turn: a robot that drives on between sparse scans
+            step = np.mean(self._steps, axis=0)
+            return compose(self.xi, np.array([step[0], step[1], 0.0]))
         return self.xi.copy()
 
     def step(self, pts: FloatArray, prediction: FloatArray | None = None,
@@ -102,6 +107,7 @@ class HectorSlam:
         xi = res.xi.copy()
         xi[2] = wrap_angle(xi[2])
         self.prev_xi, self.xi = self.xi, xi
+        self._steps = [*self._steps[-(self.c.motion_window - 1):], relative(self.prev_xi, xi)]
         updated = False
         assert self._map_xi is not None
         moved = relative(self._map_xi, xi)

@@ -217,6 +217,25 @@ def test_pose_prior_carries_the_matcher_over_a_jump() -> None:
     assert last_error(with_prior=False) > 0.2
 
 
+def test_motion_models_predict_as_documented() -> None:
+    from fusionkit.plugins.hector_lidar.slam import HectorSlam
+
+    pose = np.array([1.0, 2.0, 0.5])
+    for model, window in (("static", 1), ("constant_velocity", 1), ("mean_forward", 2)):
+        slam = HectorSlam(HectorConfig(motion_model=model, motion_window=window))
+        slam.xi, slam.prev_xi = pose, None
+        slam._steps = [np.array([0.2, 0.0, 0.3]), np.array([0.4, 0.2, -0.1])]
+        slam.prev_xi = np.array([1.0 - 0.4 * np.cos(0.6) + 0.2 * np.sin(0.6),
+                                 2.0 - 0.4 * np.sin(0.6) - 0.2 * np.cos(0.6), 0.6])  # the last step above
+        d = relative(pose, slam.predict())
+        if model == "static":
+            assert np.allclose(d, 0.0)
+        elif model == "constant_velocity":
+            assert np.allclose(d, [0.4, 0.2, -0.1], atol=1e-9)
+        else:  # mean translation of the last two steps, no turn
+            assert np.allclose(d, [0.3, 0.1, 0.0], atol=1e-9)
+
+
 def test_bad_scans_are_skipped_counted_and_the_run_goes_on(caplog: pytest.LogCaptureFixture) -> None:
     poses = _walk(8)
     recs: list[tuple[str, Record]] = []
