@@ -3,7 +3,7 @@
 With the sample's rate ``ω_m`` and specific force ``f_m`` held over ``dt`` (world z up,
 ``g = (0, 0, -gravity)``)::
 
-    ω = ω_m - b_g,   f = f_m - b_a,   a = R f + g
+    ω = ω_m - b_g,   f = f_m - b_a,   a = R Exp(ω dt/2) f + g     (mid-interval attitude)
     R⁺ = R Exp(ω dt)
     p⁺ = p + v dt + ½ a dt²
     v⁺ = v + a dt
@@ -11,8 +11,9 @@ With the sample's rate ``ω_m`` and specific force ``f_m`` held over ``dt`` (wor
 
 Error-state Jacobian (right-perturbed rotation, ``[·]×`` the skew matrix, ``J_r`` SO(3)'s right Jacobian)::
 
-    ∂δp/∂δv = I dt      ∂δp/∂δθ = -½ R [f]× dt²    ∂δp/∂δb_a = -½ R dt²
-    ∂δv/∂δθ = -R [f]× dt                            ∂δv/∂δb_a = -R dt
+    with E = Exp(ω dt/2), R½ = R E:
+    ∂a/∂δθ = -R½ [f]× Eᵀ     ∂a/∂δb_a = -R½     ∂a/∂δb_g = R½ [f]× J_r(ω dt/2) dt/2
+    ∂δp/∂δv = I dt,  ∂δp/∂(θ, b_a, b_g) = ½ dt² ∂a/∂(...),  ∂δv/∂(θ, b_a, b_g) = dt ∂a/∂(...)
     ∂δθ/∂δθ = Exp(ω dt)ᵀ                            ∂δθ/∂δb_g = -J_r(ω dt) dt
 
 Process noise from the continuous densities (white accel ``σ_a``, gyro ``σ_g``, bias random walks
@@ -99,7 +100,8 @@ class ImuProcessModel:
         w = u.gyro_rad_s - vals["bg"]
         f = u.accel_m_s2 - vals["ba"]
         R = vals["R"]
-        a = R @ f + self.g
+        R_half = R @ exp_so3_fast(0.5 * dt * w)  # the attitude at mid-interval rotates the specific force
+        a = R_half @ f + self.g
         out = State.__new__(State)  # shallow: block values are never changed in place
         out.layout = x.layout
         out.values = dict(vals)
@@ -113,14 +115,20 @@ class ImuProcessModel:
         w = u.gyro_rad_s - vals["bg"]
         f = u.accel_m_s2 - vals["ba"]
         R = vals["R"]
+        E = exp_so3_fast(0.5 * dt * w)
+        R_half = R @ E
         Fm = self._I.copy()
         ip, iv, ith, iba, ibg = self._ip, self._iv, self._ith, self._iba, self._ibg
-        Rf = R @ skew(f)
+        Rf = R_half @ skew(f)
+        da_dth = -Rf @ E.T  # ∂a/∂δθ
+        da_dbg = Rf @ right_jacobian_so3(0.5 * dt * w) * (0.5 * dt)  # ∂a/∂δb_g
         Fm[ip:ip + 3, iv:iv + 3] = _EYE3 * dt
-        Fm[ip:ip + 3, ith:ith + 3] = -0.5 * dt * dt * Rf
-        Fm[ip:ip + 3, iba:iba + 3] = -0.5 * dt * dt * R
-        Fm[iv:iv + 3, ith:ith + 3] = -dt * Rf
-        Fm[iv:iv + 3, iba:iba + 3] = -dt * R
+        Fm[ip:ip + 3, ith:ith + 3] = 0.5 * dt * dt * da_dth
+        Fm[ip:ip + 3, iba:iba + 3] = -0.5 * dt * dt * R_half
+        Fm[ip:ip + 3, ibg:ibg + 3] = 0.5 * dt * dt * da_dbg
+        Fm[iv:iv + 3, ith:ith + 3] = dt * da_dth
+        Fm[iv:iv + 3, iba:iba + 3] = -dt * R_half
+        Fm[iv:iv + 3, ibg:ibg + 3] = dt * da_dbg
         wdt = w * dt
         Fm[ith:ith + 3, ith:ith + 3] = exp_so3_fast(wdt).T
         Fm[ith:ith + 3, ibg:ibg + 3] = -dt * right_jacobian_so3(wdt)
