@@ -18,6 +18,10 @@ the issue's 10-minute figure is not measured here).
 
 Run: ``.venv/bin/python benchmarks/bench_orb.py [--frames 80] [--repeats 2] [--features 1000]``.
 OpenCV is limited to one thread for both.
+
+``--accuracy`` prints instead the accuracy figures of the tests, measured the same way: Sim3-aligned ATE
+on KITTI 06 frames 0-50 (``../shared/data/kitti06_mono_51frames``; inline and thread mapping) and on
+the simulated room ('circle_in' and 'square_cw', 80 and 120 frames), with the tracking states.
 """
 
 from __future__ import annotations
@@ -44,7 +48,11 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2, help="timed passes of each")
     ap.add_argument("--features", type=int, default=1000, help="ORB features per frame (both)")
     ap.add_argument("--pattern", default="circle_in", help="simulator walking pattern")
+    ap.add_argument("--accuracy", action="store_true", help="print the accuracy figures instead")
     args = ap.parse_args()
+    if args.accuracy:
+        accuracy()
+        return
 
     import cv2
 
@@ -122,6 +130,73 @@ def main() -> None:
         print(f"  local mapping: {n_map} keyframes mapped, {1e3 * busy / n_map:.0f} ms per keyframe (wall, "
               f"shares the GIL), busy {busy / span_s:.2f} of the {span_s:.1f} s the input spans at 20 Hz")
     print(f"  peak resident memory of this process: {peak_mb:.0f} MB (short run, renderer included)")
+
+
+def _track(frames: list, camera: dict, **params: object) -> tuple[list, dict]:  # type: ignore[type-arg]
+    from fusionkit.core.node import NodeContext
+    from fusionkit.plugins.orb_tracker.config import OrbTrackerConfig
+    from fusionkit.plugins.orb_tracker.node import OrbTracker
+
+    out: list = []  # type: ignore[type-arg]
+    ctx = NodeContext("orb", lambda port, rec: out.append(rec))
+    node = OrbTracker("orb", OrbTrackerConfig.model_validate({"camera": camera, **params}), ctx)
+    for f in frames:
+        node.process("camera", f)
+    node.close()
+    return out, ctx.counters
+
+
+def _ate(poses: list, truth: dict) -> str:  # type: ignore[type-arg]
+    import numpy as np
+
+    from fusionkit.eval.align import umeyama
+
+    ok = [p for p in poses if p.status == "ok" and p.t_ns in truth]
+    est = np.array([p.p_m for p in ok])
+    ref = np.array([truth[p.t_ns] for p in ok])
+    S = umeyama(est, ref, with_scale=True)
+    rmse = float(np.sqrt(((S.apply(est) - ref) ** 2).sum(1).mean()))
+    states = [p.status for p in poses]
+    first = states.index("ok") if "ok" in states else len(states)
+    after = states[first:]
+    path = float(np.linalg.norm(np.diff(ref, axis=0), axis=1).sum())
+    return (f"ATE {rmse:.3f} m over {path:.1f} m; initialized at frame {first}; after it "
+            f"{after.count('ok')}/{len(after)} ok")
+
+
+def accuracy() -> None:
+    from pathlib import Path
+
+    from fusionkit.plugins.kitti.config import KittiConfig
+    from fusionkit.plugins.kitti.reader import KittiReader
+    from fusionkit.plugins.orb_tracker.camera import CameraModel
+    from fusionkit.sim import simulate
+
+    root = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti06_mono_51frames"
+    if root.is_dir():
+        reader = KittiReader(str(root), KittiConfig())
+        frames = list(reader.iter_stream("cam0"))
+        truth = {p.t_ns: p.p_m for p in reader.iter_stream("truth")}  # type: ignore[attr-defined]
+        cam = CameraModel.from_calibration(reader.calibration().cameras["cam0"]).config()
+        for mode in ("inline", "thread"):
+            for n in (1500, 2000):
+                poses, counters = _track(frames, cam, mapping=mode, n_features=n)
+                print(f"KITTI 06 0-50, {mode:6s} mapping, {n} features: {_ate(poses, truth)}; "
+                      f"keyframes {counters.get('keyframes')}")
+    else:
+        print(f"KITTI: {root} not found, skipped")
+    from fusionkit.core.types import CameraFrame
+
+    for pattern, n in (("circle_in", 80), ("circle_in", 120), ("square_cw", 120)):
+        rec = simulate("room", pattern, seconds=3.0 + n / 20.0 + 1.0, seed=0, still_s=3.0,
+                       **{"lidar.enabled": False})
+        idx = range(60, 60 + n)
+        frames = [CameraFrame(int(rec.camera_t_ns[i]), "cam0", rec.image(i)) for i in idx]
+        truth = {f.t_ns: rec.T_world_cam(f.t_ns)[:3, 3] for f in frames}
+        cam = CameraModel.from_calibration(rec.calibration().cameras["cam0"]).config()
+        poses, counters = _track(frames, cam, mapping="inline", n_features=1000)
+        print(f"sim room {pattern:9s} {n} frames, inline, 1000 features: {_ate(poses, truth)}; "
+              f"keyframes {counters.get('keyframes')}")
 
 
 if __name__ == "__main__":
