@@ -100,12 +100,13 @@ class ImuProcessModel:
         w = u.gyro_rad_s - vals["bg"]
         f = u.accel_m_s2 - vals["ba"]
         R = vals["R"]
-        R_half = R @ exp_so3_fast(0.5 * dt * w)  # the attitude at mid-interval rotates the specific force
+        E = exp_so3_fast(0.5 * dt * w)
+        R_half = R @ E  # the attitude at mid-interval rotates the specific force
         a = R_half @ f + self.g
         out = State.__new__(State)  # shallow: block values are never changed in place
         out.layout = x.layout
         out.values = dict(vals)
-        out.values["R"] = R @ exp_so3_fast(w * dt)
+        out.values["R"] = R_half @ E  # Exp(ω dt) = Exp(ω dt/2)²
         out.values["p"] = vals["p"] + vals["v"] * dt + 0.5 * dt * dt * a
         out.values["v"] = vals["v"] + a * dt
         return out
@@ -129,9 +130,8 @@ class ImuProcessModel:
         Fm[iv:iv + 3, ith:ith + 3] = dt * da_dth
         Fm[iv:iv + 3, iba:iba + 3] = -dt * R_half
         Fm[iv:iv + 3, ibg:ibg + 3] = dt * da_dbg
-        wdt = w * dt
-        Fm[ith:ith + 3, ith:ith + 3] = exp_so3_fast(wdt).T
-        Fm[ith:ith + 3, ibg:ibg + 3] = -dt * right_jacobian_so3(wdt)
+        Fm[ith:ith + 3, ith:ith + 3] = (E @ E).T
+        Fm[ith:ith + 3, ibg:ibg + 3] = -dt * right_jacobian_so3(w * dt)
         return Fm
 
     def noise(self, x: State, u: ImuInput, dt: float) -> F:
