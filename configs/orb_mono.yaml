@@ -21,7 +21,7 @@ nodes:
         model: pinhole                 # pinhole + radial-tangential; 'fisheye' = equidistant
         intrinsics: [707.0912, 707.0912, 601.8873, 183.1104]  # fx, fy, cx, cy in pixels
         distortion: []                 # none: KITTI images are rectified (radtan: k1 k2 p1 p2 [k3])
-      n_features: 2000                 # ORB keypoints per frame (1226x370 images)
+      n_features: 1500                 # ORB keypoints per frame (1226x370 images)
       scale_factor: 1.2                # pyramid scale between levels
       n_levels: 8                      # pyramid levels
       fast_threshold: 20               # FAST corner threshold, grey levels
@@ -31,6 +31,8 @@ nodes:
       init_min_matches: 100            # matches to the reference frame needed to try initializing
       init_min_points: 80              # triangulated points needed to accept an initialization
       init_min_parallax_deg: 1.0       # median parallax needed, degrees
+      init_baseline_m: null            # scale hook: metric distance between the first two keyframes, m
+                                       # (null: the first keyframe's median depth = 1 map unit)
       init_max_frames: 30              # a reference frame is replaced after 30 frames without success
       min_tracked: 30                  # fewer inlier matches than this: the frame is lost
       search_radius_px: 15.0           # motion-model search window at octave 0, pixels

@@ -53,6 +53,10 @@ class OrbTrackerConfig(StrictModel):
     init_min_points: int = Field(80, ge=8, description="Triangulated points needed to accept an initialization")
     init_min_parallax_deg: float = Field(1.0, gt=0, description="Median parallax needed to accept, degrees")
     init_max_frames: int = Field(30, ge=2, description="Frames one reference is kept before it is replaced")
+    init_baseline_m: float | None = Field(
+        None, gt=0, description="Scale hook: the metric distance between the first two keyframes' cameras (from "
+                                "IMU dead reckoning or truth), metres; the map is scaled to it.  None = the "
+                                "first keyframe's median scene depth is 1 map unit")
     # --- tracking
     min_tracked: int = Field(30, ge=6, description="Inlier map-point matches below which tracking is lost")
     search_radius_px: float = Field(15.0, gt=0, description="Search window around the motion-model "

@@ -103,6 +103,7 @@ class Tracker:
         self.T_c_w_last_good = np.eye(4)
         self.n_inliers = 0
         self.scale_samples: list[float] = []
+        self.init_t_ns: tuple[int, int] | None = None  # times of the two keyframes the map started from
 
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
@@ -214,6 +215,9 @@ class Tracker:
             self._reset_map()
             return
         s = 1.0 / depth
+        if self.cfg.init_baseline_m is not None:  # scale hook: a metric baseline from outside
+            s = self.cfg.init_baseline_m / max(float(np.linalg.norm(kf1.centre_w - kf0.centre_w)), 1e-12)
+            self._count("metric_initializations")
         with self.map.lock:
             self.map.pos[: self.map.n] *= s
             kf1.T_c_w = kf1.T_c_w.copy()
@@ -228,9 +232,37 @@ class Tracker:
         self.ref_kf = kf1
         self.frames_since_kf = 0
         self.state = OK
+        self.init_t_ns = (ref.t_ns, t_ns)
         self._count("initializations")
         log.info("initialized (%s, %d points, parallax %.1f deg) after %d frames", res.model,
                  len(res.points_ref), res.parallax_deg, n_frames)
+
+    def rescale_map(self, s: float) -> None:
+        """Scale hook: multiply the whole map (points, keyframe and frame positions, velocity) by ``s``.
+
+        Poses are ``T_c_w``: scaling the world by ``s`` scales every translation by ``s``.
+        """
+        if not np.isfinite(s) or s <= 0:
+            raise ValueError(f"map scale factor must be positive and finite, got {s!r}")
+        with self.map.lock:
+            self.map.pos[: self.map.n] *= s
+            for kf in self.map.keyframes.values():
+                kf.T_c_w = kf.T_c_w.copy()
+                kf.T_c_w[:3, 3] *= s
+            for fr in (self.last,):
+                if fr is not None:
+                    fr.T_c_w = fr.T_c_w.copy()
+                    fr.T_c_w[:3, 3] *= s
+                    if fr.T_rel is not None:
+                        fr.T_rel = fr.T_rel.copy()
+                        fr.T_rel[:3, 3] *= s
+            if self.velocity is not None:
+                self.velocity = self.velocity.copy()
+                self.velocity[:3, 3] *= s
+            self.T_c_w_last_good = self.T_c_w_last_good.copy()
+            self.T_c_w_last_good[:3, 3] *= s
+            self.scale_samples = [x * s for x in self.scale_samples]
+        self._count("map_rescales")
 
     # ---- tracking with a map
     def _predict(self, prior_T_cur_last: Arr | None) -> Arr:
