@@ -60,6 +60,7 @@ class ImuInput:
     gyro_rad_s: F
     accel_m_s2: F
     gyro_saturated: bool = False  #: a reading at the gyro's limit: the true rate is unknown beyond it
+    degraded: bool = False  #: not a measurement (e.g. a recording's interpolated gap): extra noise
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,8 @@ class ImuNoise:
     scale_random_walk: float = 0.0  #: (visual units per metre)/sqrt(s)
     map_random_walk: float = 0.0  #: m/sqrt(s) and rad/sqrt(s) on every vmap block
     saturated_rate_std: float = 5.0  #: rad/s, the rate error assumed while the gyro reads its limit
+    degraded_rate_std: float = 0.2  #: rad/s, the rate error assumed for a degraded sample
+    degraded_accel_std: float = 2.0  #: m/s^2, the acceleration error assumed for a degraded sample
 
 
 class ImuProcessModel:
@@ -138,12 +141,18 @@ class ImuProcessModel:
         if dt != self._q_dt:
             self._q = self._noise(dt)
             self._q_dt = dt
+        if not (u.gyro_saturated or u.degraded):
+            return self._q
+        nz = self.noise_params
+        Q = self._q.copy()
+        ith = np.arange(3) + self._ith
         if u.gyro_saturated:
-            Q = self._q.copy()
-            ith = np.arange(3) + self._ith
-            Q[ith, ith] += (self.noise_params.saturated_rate_std * dt) ** 2
-            return Q
-        return self._q
+            Q[ith, ith] += (nz.saturated_rate_std * dt) ** 2
+        if u.degraded:
+            iv = np.arange(3) + self._iv
+            Q[ith, ith] += (nz.degraded_rate_std * dt) ** 2
+            Q[iv, iv] += (nz.degraded_accel_std * dt) ** 2
+        return Q
 
     def _noise(self, dt: float) -> F:
         nz = self.noise_params

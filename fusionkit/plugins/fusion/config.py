@@ -115,6 +115,14 @@ class FusionConfig(StrictModel):
                                            "component at 99 % of it is saturated; its rotation then gets "
                                            "saturated_rate_std of process noise (counted); None: never")
     saturated_rate_std_rad_s: float = Field(5.0, gt=0, description="Rate error assumed while saturated, rad/s")
+    interpolated_imu_tolerance: float | None = Field(None, gt=0, description="Flag IMU samples that lie on a "
+                                                     "straight line with the two before (second difference below "
+                                                     "this, rad/s and m/s^2): a recording's interpolated gap, not "
+                                                     "a measurement; they get the degraded_* process noise "
+                                                     "(counted); None: never")
+    degraded_rate_std_rad_s: float = Field(0.2, gt=0, description="Rate error assumed for a flagged sample, rad/s")
+    degraded_accel_std_m_s2: float = Field(2.0, gt=0, description="Acceleration error assumed for a flagged "
+                                                                   "sample, m/s^2")
     imu_average_samples: int = Field(1, ge=1, le=50, description="Causal moving average over this many IMU "
                                      "samples before the filter sees them (vibration; delays the signal by "
                                      "(n-1)/2 samples); 1: off")

@@ -129,9 +129,11 @@ class FusionEngine:
         return res.accepted
 
     # -- public -----------------------------------------------------------------------------------
-    def imu(self, t_ns: int, gyro_rad_s: F, accel_m_s2: F, gyro_saturated: bool = False) -> str:
+    def imu(self, t_ns: int, gyro_rad_s: F, accel_m_s2: F, gyro_saturated: bool = False,
+            degraded: bool = False) -> str:
         """Advance to this IMU sample and hold it until the next one (an older sample is replayed in)."""
-        u = ImuInput(np.asarray(gyro_rad_s, dtype=float), np.asarray(accel_m_s2, dtype=float), gyro_saturated)
+        u = ImuInput(np.asarray(gyro_rad_s, dtype=float), np.asarray(accel_m_s2, dtype=float), gyro_saturated,
+                     degraded)
         ev = _Event(t_ns, "imu", u)
         if t_ns >= self.t_ns:
             self._record(ev)

@@ -100,7 +100,9 @@ class FusionEkf:
         self.layout = imu_state_layout(config.max_visual_maps)
         self.noise = ImuNoise(config.accel_noise_density, config.gyro_noise_density, config.accel_random_walk,
                               config.gyro_random_walk, config.scale_random_walk,
-                              saturated_rate_std=config.saturated_rate_std_rad_s)
+                              saturated_rate_std=config.saturated_rate_std_rad_s,
+                              degraded_rate_std=config.degraded_rate_std_rad_s,
+                              degraded_accel_std=config.degraded_accel_std_m_s2)
         self.T_imu_sensor: dict[str, F] = {}
         for port, src in config.sources.items():
             self.T_imu_sensor[port] = self._extrinsic(port, src)
@@ -119,6 +121,7 @@ class FusionEkf:
         self._warned: set[str] = set()
         self._rejections: dict[str, int] = {}
         self._avg: deque[tuple[F, F]] = deque(maxlen=config.imu_average_samples)
+        self._raw: deque[F] = deque(maxlen=2)
         self._baseline: dict[str, tuple[F, F]] = {}
         self._session_in: MapSession | None = None
         if config.map_session_in is not None:
@@ -260,7 +263,15 @@ class FusionEkf:
         saturated = lim is not None and bool(np.any(np.abs(rec.gyro_rad_s) >= 0.99 * lim))
         if saturated:
             self.ctx.count("gyro_saturated_samples")
-        if eng.imu(rec.t_ns, gyro, accel, saturated) == "too_old":
+        degraded = False
+        raw = np.concatenate([rec.gyro_rad_s, rec.accel_m_s2])
+        tol = self.c.interpolated_imu_tolerance
+        if tol is not None and len(self._raw) == 2:
+            degraded = bool(np.max(np.abs(raw - 2 * self._raw[1] + self._raw[0])) < tol)
+            if degraded:
+                self.ctx.count("imu_interpolated_samples")
+        self._raw.append(raw)
+        if eng.imu(rec.t_ns, gyro, accel, saturated, degraded) == "too_old":
             self.ctx.count("imu_too_old")
             return
         if self.c.zupt.enabled:

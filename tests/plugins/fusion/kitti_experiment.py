@@ -24,8 +24,9 @@ from fusionkit.plugins.fusion.node import FusionEkf
 
 #: GPS time minus truth time after removing the first GPS time (fitted once, see `time_shift`).
 OUTAGE_S = 30.0
-ACC_N = 0.3  #: m/s^2/sqrt(Hz)
-GYR_N = 3e-3  #: rad/s/sqrt(Hz)
+INTERP_TOL: float | None = 1e-9  #: flag linearly interpolated IMU samples (the file has 1127)
+ACC_N = 0.05  #: m/s^2/sqrt(Hz)
+GYR_N = 5e-4  #: rad/s/sqrt(Hz)
 
 
 @dataclass
@@ -87,7 +88,7 @@ def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float 
         # GTSAM's KittiEquivBiasedImu_metadata.txt sigmas, read as continuous densities
         "accel_noise_density": ACC_N, "gyro_noise_density": GYR_N,
         "accel_random_walk": 1.67e-4, "gyro_random_walk": 2.91e-6,
-        "max_visual_maps": 0, "zupt": {"enabled": False},
+        "max_visual_maps": 0, "zupt": {"enabled": False}, "interpolated_imu_tolerance": INTERP_TOL,
         "init": {"mode": "gps_track", "gps_source": "pose_gps", "min_track_m": 5.0, "position_std_m": std,
                  "velocity_std_m_s": 0.5, "tilt_std_rad": 0.02, "yaw_std_rad": 0.1,
                  "accel_bias_std_m_s2": 0.2, "gyro_bias_std_rad_s": 0.01},

@@ -312,3 +312,26 @@ def test_twist_and_velocity_sync_outputs() -> None:
     np.testing.assert_allclose(R @ tw[-1].linear_m_s, vs[-1].velocity_m_s, atol=1e-12)  # body vs world
     assert np.linalg.norm(tw[-1].linear_m_s) > 0.4  # 0.5 m/s^2 for 1 s
     np.testing.assert_allclose(tw[-1].angular_rad_s, [0.0, 0.0, 0.2], atol=1e-9)  # gyro bias 0 after start
+
+
+def test_interpolated_imu_samples_are_flagged_and_inflate_the_covariance() -> None:
+    def run(tol: float | None) -> tuple[dict[str, int], float]:
+        node, _, ctx = _node({}, zupt={"enabled": False}, interpolated_imu_tolerance=tol)
+        rng = np.random.default_rng(0)
+        for k in range(300):
+            t = k * 5_000_000
+            if 150 <= k < 200:  # a gap the recording filled by linear interpolation
+                f = G + np.array([0.01 * (k - 150), 0.0, 0.0])
+                w = np.zeros(3)
+            else:
+                f = G + rng.normal(scale=0.01, size=3)
+                w = rng.normal(scale=0.001, size=3)
+            node.process("imu", ImuSample(t, w, f))
+        assert node.engine is not None
+        return ctx.counters, float(np.trace(node.engine.flt.P[3:6, 3:6]))
+
+    c_on, var_on = run(1e-9)
+    c_off, var_off = run(None)
+    assert c_on["imu_interpolated_samples"] == 48  # the first two of the gap still follow real samples
+    assert "imu_interpolated_samples" not in c_off
+    assert var_on - var_off > 0.5 * 3 * 48 * (2.0 * 0.005) ** 2  # degraded_accel_std 2 m/s^2 per sample
