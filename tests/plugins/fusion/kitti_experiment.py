@@ -25,6 +25,7 @@ from fusionkit.plugins.fusion.node import FusionEkf
 #: GPS time minus truth time after removing the first GPS time (fitted once, see `time_shift`).
 OUTAGE_S = 30.0
 INTERP_TOL: float | None = 1e-9  #: flag linearly interpolated IMU samples (the file has 1127)
+GPS_STD_MIN_M = 0.3  #: GPS sigma given to the filter when no noise is added (RTK fixes vs the truth: ~0.6 m)
 ACC_N = 0.05  #: m/s^2/sqrt(Hz)
 GYR_N = 5e-4  #: rad/s/sqrt(Hz)
 
@@ -83,7 +84,7 @@ def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float 
     rng = np.random.default_rng(seed)
     gps_noisy = gps.copy()
     gps_noisy[:, 1:4] += rng.normal(scale=gps_noise_m, size=(len(gps), 3)) if gps_noise_m > 0 else 0.0
-    std = max(gps_noise_m, 0.3)
+    std = max(gps_noise_m, GPS_STD_MIN_M)
     cfg = FusionConfig.model_validate({
         # GTSAM's KittiEquivBiasedImu_metadata.txt sigmas, read as continuous densities
         "accel_noise_density": ACC_N, "gyro_noise_density": GYR_N,
