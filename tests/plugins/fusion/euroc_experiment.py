@@ -25,6 +25,7 @@ SIGMA: list[float] = []  #: sqrt(P) of the scale after each visual update (diagn
 AVG_N = 10  #: IMU moving average, samples
 ACC_N = 0.02  #: accelerometer white noise used by the filter, m/s^2/sqrt(Hz)
 BASELINE_M: float | None = None  #: init.scale_baseline_m (None: tie the map at its first pose)
+SCALE_RW = 1e-4  #: scale random walk, (visual units per metre)/sqrt(s)
 SCALE = 0.37  #: visual units per metre of the stand-in tracker
 
 
@@ -55,7 +56,7 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
         # datasheet's 2e-3 m/s^2/sqrt(Hz)
         "accel_noise_density": ACC_N, "gyro_noise_density": GYRO_N,
         "accel_random_walk": 3.0e-3, "gyro_random_walk": 1.9393e-5,
-        "max_visual_maps": 1, "imu_average_samples": AVG_N,
+        "max_visual_maps": 1, "imu_average_samples": AVG_N, "scale_random_walk": SCALE_RW,
         "init": {"mode": "static", "static_samples": 200, "visual_still_window_s": STILL_S,
                  "scale": 1.0, "scale_std": 1.0, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01,
                  "scale_baseline_m": BASELINE_M},
