@@ -44,9 +44,10 @@ nodes:
       mapping: thread                  # local mapping + BA in a background thread ('inline': deterministic)
       mapping_max_lag_keyframes: 0     # a keyframe waits for the previous one to be mapped (offline runs);
                                        # >0 never waits (real time on a machine that keeps up)
-      ba_window: 8                     # keyframes optimized by local bundle adjustment
+      ba_window: 12                    # keyframes optimized by local bundle adjustment
       ba_iterations: 15                # Levenberg-Marquardt iterations per local BA
-      triangulation_neighbours: 6      # covisible keyframes searched for new map points
+      triangulation_neighbours: 12     # covisible keyframes searched for new map points (wider baselines:
+                                       # 6 let the scale collapse in fast turns of the room walk)
       recently_lost_frames: 10         # after a loss, first try the motion model carried over the lost frames
       relocalize: true                 # PnP RANSAC against the map after a loss
       reset_after_lost_frames: 30      # lost this long with a map of <= 5 keyframes: start again

@@ -79,9 +79,9 @@ class OrbTrackerConfig(StrictModel):
                                     "between keyframes still overlaps with mapping); >0 = tracking never waits "
                                     "and skips keyframes while that many are queued (real-time, less accurate "
                                     "when the machine is slower than the camera)")
-    ba_window: int = Field(8, ge=2, description="Keyframes optimized by local bundle adjustment")
+    ba_window: int = Field(12, ge=2, description="Keyframes optimized by local bundle adjustment")
     ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
-    triangulation_neighbours: int = Field(6, ge=1, description="Covisible keyframes searched for new map points")
+    triangulation_neighbours: int = Field(12, ge=1, description="Covisible keyframes searched for new map points")
     # --- recovery
     recently_lost_frames: int = Field(10, ge=0, description="For this many frames after a loss the motion "
                                                             "model, carried over the lost frames, is tried "
