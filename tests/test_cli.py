@@ -129,4 +129,5 @@ def test_demo_runs(tmp_path: Path) -> None:
     r = fk("demo", "--seconds", "5", "--output", str(tmp_path / "demo"))
     assert r.returncode == 0, r.stderr
     assert "poses written" in r.stdout
+    assert "ATE RMSE" in r.stdout and "no scale fitted" in r.stdout
     assert read_tum(tmp_path / "demo" / "trajectory.tum").t_ns.size > 0

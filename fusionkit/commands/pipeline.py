@@ -60,10 +60,26 @@ def cmd_demo(args: argparse.Namespace) -> int:
     if args.seconds <= 0:
         raise ConfigError(f"--seconds: expected a positive length, got {args.seconds!r}")
     source = f"synthetic:walk?seconds={args.seconds}"
-    res = run_pipeline(demo_config_path(), source, args.output, progress=not args.quiet)
+    out = Path(args.output)
+    res = run_pipeline(demo_config_path(), source, out, progress=not args.quiet)
     if not args.quiet:
-        _print_summary(res.summary, Path(args.output))
+        _print_summary(res.summary, out)
+        _print_accuracy(out)
     return 0
+
+
+def _print_accuracy(out: Path) -> None:
+    """ATE (SE3 alignment only: no scale fitted) and the Sim(3) scale error against the walk's truth."""
+    from fusionkit.eval.evaluate import EvalOptions, evaluate
+    from fusionkit.io.trajectory import read_tum
+
+    if not (out / "truth.tum").is_file():
+        return
+    res = evaluate(read_tum(out / "trajectory.tum"), read_tum(out / "truth.tum"), EvalOptions(align="se3"))
+    scale = res.scale_error_pct
+    print(f"against the simulated truth: ATE RMSE {res.ate.rmse:.3f} m (SE3 alignment, no scale fitted)"
+          + (f", scale error {scale:+.2f} %" if scale is not None else "")
+          + f"; `fusionkit eval --est {out}` for the full report")
 
 
 def _print_summary(summary: dict[str, Any], out: Path) -> None:
