@@ -1,22 +1,25 @@
 """A simulated room walk (fusionkit.sim: textured 8 x 8 m room, 752 x 480 EuRoC-like camera with
-radial-tangential distortion, 20 Hz): a 4 s stretch of the 'circle_in' walk, Sim3-aligned ATE against
-the simulator's exact camera poses."""
+radial-tangential distortion, 20 Hz): a stretch of the 'square_cw' walk
+through its first corner (a 90 degree turn at about 200 deg/s), Sim3-aligned ATE against the
+simulator's exact camera poses."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import numpy as np
+import pytest
 
 from fusionkit.core.types import CameraFrame, PoseEstimate
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.sim import simulate
 
 
-def test_room_circle_walk(run_orb: Any, ate: Any) -> None:
-    rec = simulate("room", "circle_in", seconds=3.0 + 80 / 20.0 + 1.0, seed=0, still_s=3.0,
+@pytest.mark.parametrize("pattern,n", [("square_cw", 90)])  # circle_in: see benchmarks/bench_orb.py --accuracy
+def test_room_walk(pattern: str, n: int, run_orb: Any, ate: Any) -> None:
+    rec = simulate("room", pattern, seconds=3.0 + n / 20.0 + 1.0, seed=0, still_s=3.0,
                    **{"lidar.enabled": False})
-    idx = range(60, 140)  # 3 s in: walking at full speed
+    idx = range(60, 60 + n)  # 3 s in: walking at full speed
     frames = [CameraFrame(int(rec.camera_t_ns[i]), "cam0", rec.image(i)) for i in idx]
     truth = []
     for f in frames:
