@@ -13,6 +13,8 @@ Printed, measured in this one run on the same scans:
 
 With ``--carmen``: the ATE RMSE (after SE2 alignment) on each CARMEN log with configs/lidar_hector.yaml's
 matcher settings, and scans per second there (long: minutes per log; Freiburg 079 about ten).
+With ``loop_closure: true`` (the YAML's setting) the loop-closed ATE of the optimised graph is printed
+too (``trajectory_optimized.tum`` of a run; the streamed poses stay the front end's).
 ``--odometry-noise 0.05`` adds a simulated wheel-odometry prior (a what-if, not scan matching alone).
 """
 
@@ -120,7 +122,7 @@ def carmen(folder: Path, logs: list[str], odometry_noise: float | None) -> None:
         ctx = NodeContext("hector", lambda port, rec, out=out: out.append(rec))
         for parent, child, T in reader.frames():
             ctx.tree.set_static(parent, child, T)
-        node = HectorLidar("hector", HectorConfig(**params), ctx)
+        node = HectorLidar("hector", HectorConfig(**{**params, "write_map": False}), ctx)
         ref = list(reader.iter_stream("scan_pose"))
         truth = {p.t_ns: p.p_m[:2] for p in ref}
         rng = np.random.default_rng(0)
@@ -143,8 +145,15 @@ def carmen(folder: Path, logs: list[str], odometry_noise: float | None) -> None:
         if odo_track:
             odo_err = ate_errors(np.array(odo_track), np.array([p[:2] for p in xy_yaw]))
             extra = f"; the odometry prior alone: {np.sqrt(np.mean(odo_err**2)):.3f} m"
-        print(f"{name}: {len(out)} scans, ATE RMSE {np.sqrt(np.mean(err**2)):.3f} m (max {err.max():.3f}), "
-              f"{len(out) / dt:.1f} scans/s{extra}")
+        t1 = time.perf_counter()
+        node.close()  # with loop_closure: optimises the pose graph (node.optimized, one row per scan)
+        if node.optimized is not None:
+            opt = ate_errors(node.optimized[:, :2], np.array([truth[p.t_ns] for p in out]))
+            extra += (f"; loop-closed at the end ({node.loops.loops if node.loops else 0} closures, "
+                      f"{time.perf_counter() - t1:.1f} s): ATE RMSE {np.sqrt(np.mean(opt**2)):.3f} m "
+                      f"(max {opt.max():.3f})")
+        print(f"{name}: {len(out)} scans, streamed ATE RMSE {np.sqrt(np.mean(err**2)):.3f} m "
+              f"(max {err.max():.3f}), {len(out) / dt:.1f} scans/s{extra}")
 
 
 def ate_errors(E: np.ndarray, R: np.ndarray) -> np.ndarray:

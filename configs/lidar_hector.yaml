@@ -2,7 +2,8 @@
 # Run:  fusionkit run configs/lidar_hector.yaml --input ../shared/data/carmen_2d_laser/intel-corrected.log.gz \
 #         --output runs/lidar_intel
 # Writes DIR/trajectory.tum (z = 0, yaw-only orientation), DIR/truth.tum (the log's corrected poses,
-# never shown to the matcher), DIR/map.pgm + DIR/map.yaml (ROS map_server pair), DIR/map.png, DIR/run.json.
+# never shown to the matcher), DIR/trajectory_optimized.tum (the loop-closed poses, written at the end),
+# DIR/map.pgm + DIR/map.yaml (ROS map_server pair), DIR/map.png, DIR/run.json.
 # For a bag with sensor_msgs/LaserScan, change the reader and the stream's source topic.
 name: lidar_hector                     # a name for reports and run.json
 description: scan-to-map matching (Gauss-Newton, correlative seed) into a multi-resolution occupancy grid
@@ -41,6 +42,10 @@ nodes:
                                        # is often a turn in place, a bad guess for the next one)
       motion_window: 20                # scans averaged (Intel/CSAIL: 20 and 40 worked, 5 and 10 did not)
       attitude: "off"                  # (quoted: YAML reads a bare off as false) a wheeled robot: the scanner is level, no IMU in the log
+      loop_closure: true               # pose graph over every scan, loops closed by correlative matching
+                                       # against older scans; DIR/trajectory_optimized.tum at the end
+                                       # (trajectory.tum keeps the poses as streamed); other loop_* keys:
+                                       # `fusionkit schema hector_lidar`
       write_map: true                  # map.pgm / map.yaml / map.png in the run directory
       map_frame: map                   # poses are T_map_base_link
       body_frame: base_link            # the robot's frame

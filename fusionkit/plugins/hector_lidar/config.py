@@ -60,6 +60,28 @@ class HectorConfig(StrictModel):
                                          "scans without turning")
     motion_window: int = Field(5, ge=1, le=100, description="Scans averaged by motion_model mean_forward")
     prior_timeout_s: float = Field(0.5, gt=0, description="A prior pose older than this at scan time is not used, s")
+    # -- loop closure (an offline back end; the streamed poses stay the front end's) ----------------------
+    loop_closure: bool = Field(False, description="Keep a pose graph of every scan, close loops by correlative "
+                               "matching against older scans, optimise it at the end and write "
+                               "trajectory_optimized.tum into the run directory")
+    loop_every: int = Field(3, ge=1, description="Try a loop closure every this many scans")
+    loop_min_separation: int = Field(50, ge=1, description="Only scans at least this many scans older are "
+                                     "loop candidates")
+    loop_radius_m: float = Field(3.0, gt=0, description="Loop candidates lie within this distance of the "
+                                 "estimate, metres")
+    loop_radius_growth: float = Field(0.02, ge=0, description="Radius and search window grow by this many "
+                                      "metres per metre driven since the last closure (m/m)")
+    loop_window_m: float = Field(2.0, gt=0, description="Loop search: +- translation, metres")
+    loop_window_rad: float = Field(0.5, gt=0, le=3.2, description="Loop search: +- rotation, radians")
+    loop_min_score: float = Field(0.6, ge=0, le=1, description="Mean likelihood-field value at the end points a "
+                                  "loop match needs (0..1)")
+    loop_min_margin: float = Field(0.05, ge=0, le=1, description="A distinct alternative pose scoring within "
+                                   "this of the best rejects the loop as aliased (0..1)")
+    loop_odometry_sigma_m: float = Field(0.2, gt=0, description="Graph: std of the front end's scan-to-scan "
+                                         "translation, metres")
+    loop_odometry_sigma_rad: float = Field(0.08, gt=0, description="Graph: std of its rotation, radians")
+    loop_sigma_m: float = Field(0.05, gt=0, description="Graph: std of a loop match's translation, metres")
+    loop_sigma_rad: float = Field(0.02, gt=0, description="Graph: std of a loop match's rotation, radians")
     # -- attitude compensation -------------------------------------------------------------------------
     attitude: Literal["auto", "imu", "off"] = Field(
         "auto", description="Level the scans with the IMU's roll and pitch: imu (required), auto (when an imu "

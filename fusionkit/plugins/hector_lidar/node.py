@@ -16,10 +16,12 @@ from scipy.spatial.transform import Rotation
 from fusionkit.core.node import NodeContext
 from fusionkit.core.types import ImuSample, LaserScan, PoseEstimate, Record
 from fusionkit.errors import GraphError
+from fusionkit.io.trajectory import Trajectory, write_tum
 from fusionkit.plugins.hector_lidar.attitude import TiltFilter, level_points, tilt_only
 from fusionkit.plugins.hector_lidar.config import HectorConfig
 from fusionkit.plugins.hector_lidar.mapio import write_map
 from fusionkit.plugins.hector_lidar.slam import HectorSlam, compose, relative
+from fusionkit.plugins.hector_lidar.submap import LoopCloser, LoopConfig
 
 __all__ = ["HectorLidar"]
 
@@ -55,6 +57,17 @@ class HectorLidar:
         self._prior_at_last_scan: np.ndarray | None = None
         self._warned: set[str] = set()
         self.map_files: list[str] = []
+        self.loops: LoopCloser | None = None
+        if config.loop_closure:
+            self.loops = LoopCloser(LoopConfig(
+                every=config.loop_every, min_separation=config.loop_min_separation, radius_m=config.loop_radius_m,
+                radius_growth=config.loop_radius_growth, window_m=config.loop_window_m,
+                window_rad=config.loop_window_rad, min_score=config.loop_min_score,
+                min_margin=config.loop_min_margin, odo_sigma_m=config.loop_odometry_sigma_m,
+                odo_sigma_rad=config.loop_odometry_sigma_rad, loop_sigma_m=config.loop_sigma_m,
+                loop_sigma_rad=config.loop_sigma_rad))
+        self._loop_times: list[int] = []
+        self.optimized: np.ndarray | None = None  # (N, 3) x, y, yaw after close() with loop_closure
 
     def _static(self, frame: str) -> np.ndarray:
         tree = self.ctx.tree
@@ -177,6 +190,10 @@ class HectorLidar:
         if res.map_updated:
             self.ctx.count("map_updates")
         self._emit(scan.t_ns, res.xi, res.covariance)
+        if self.loops is not None:
+            with self.ctx.task("loop_closure"):
+                self.loops.add(xy, res.xi)
+            self._loop_times.append(scan.t_ns)
 
     def _emit(self, t_ns: int, xi: np.ndarray, cov3: np.ndarray) -> None:
         cov = np.diag([0.0, 0.0, self.c.unobserved_variance, self.c.unobserved_variance,
@@ -189,6 +206,16 @@ class HectorLidar:
 
     def close(self) -> None:
         out = self.ctx.output_dir
+        if self.loops is not None and self._loop_times:
+            with self.ctx.task("loop_closure"):
+                self.optimized = self.loops.optimize()
+            self.ctx.count("loop_closures", self.loops.loops)
+            self.ctx.count("loop_closures_rejected_aliased", self.loops.rejected_ambiguous)
+            if out is not None:
+                P = self.optimized
+                q = np.column_stack((np.zeros((len(P), 2)), np.sin(P[:, 2] / 2), np.cos(P[:, 2] / 2)))
+                write_tum(out / "trajectory_optimized.tum",
+                          Trajectory.from_arrays(self._loop_times, np.column_stack((P[:, :2], np.zeros(len(P)))), q))
         if out is None or not self.c.write_map or self.slam.xi is None:
             return
         paths = write_map(self.slam.grid.finest, out, self.c.map_name)

@@ -379,7 +379,8 @@ def test_pipeline_on_freiburg_079_prefix(shared_data, tmp_path: Path) -> None:  
     root = Path(__file__).resolve().parents[3]
     result = run_pipeline(root / "configs" / "lidar_hector.yaml", str(log), out, keep_poses=True)
     assert result.summary["status"] == "ok"
-    for name in ("trajectory.tum", "truth.tum", "map.pgm", "map.yaml", "map.png", "run.json"):
+    for name in ("trajectory.tum", "trajectory_optimized.tum", "truth.tum", "map.pgm", "map.yaml", "map.png",
+                 "run.json"):
         assert (out / name).is_file(), name
     truth = np.loadtxt(out / "truth.tum")
     est = np.loadtxt(out / "trajectory.tum")
@@ -388,6 +389,9 @@ def test_pipeline_on_freiburg_079_prefix(shared_data, tmp_path: Path) -> None:  
     ref = np.array([truth[t_idx[round(t, 6)], 1:3] for t in est[:, 0]])
     assert _ate_2d(est[:, 1:3], ref) < 0.15  # 0.051 m measured (the bound for Intel)
     assert np.all(est[:, 3] == 0.0)
+    opt = np.loadtxt(out / "trajectory_optimized.tum")  # loop_closure: one corrected pose per streamed one
+    assert np.array_equal(opt[:, 0], est[:, 0])
+    assert _ate_2d(opt[:, 1:3], ref) < 0.15
     meta = yaml.safe_load((out / "map.yaml").read_text())
     assert meta["image"] == "map.pgm"
     summary = json.loads((out / "run.json").read_text())
