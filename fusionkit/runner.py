@@ -5,6 +5,8 @@ Writes into the output directory, as the run goes:
 * ``trajectory.tum``: every pose of ``output.trajectory``, one flushed line each, as produced;
 * ``trajectory_cov.csv``: ``t_s`` and the 36 entries of each pose's 6x6 covariance (x, y, z, rx, ry,
   rz; row-major), streamed beside the trajectory for the poses that carry one (NEES in ``eval``);
+* ``trajectory_status.csv``: ``t_s,status`` of each pose ("ok", "initializing", "lost", ...), streamed,
+  so evaluation can tell placeholder poses (a tracker not yet initialized) from estimates;
 * ``truth.tum``: the recording's ground truth, where it has one (never shown to estimators);
 * ``run.json``: inputs, message counts per stream, dropped frames, wall time, time per node;
   written atomically at the end (also when the run fails or is interrupted).
@@ -118,6 +120,22 @@ class _CovarianceWriter:
             self._f = None
 
 
+class _StatusWriter:
+    """Streams ``t_s,status`` per pose, one flushed line each."""
+
+    def __init__(self, path: Path) -> None:
+        self._f: Any = open(path, "w", encoding="utf-8")  # noqa: SIM115
+        self._f.write("# t_s,status\n")
+        self._f.flush()
+
+    def write(self, pose: PoseEstimate) -> None:
+        self._f.write(f"{t_ns_to_str(pose.t_ns)},{pose.status}\n")
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
 class _Progress:
     """A rich progress bar on stderr that appears only once a run has taken a couple of seconds.
 
@@ -198,6 +216,7 @@ def run_pipeline(
     result = RunResult(summary, out)
     writer: TumStreamWriter | None = None
     cov_writer: _CovarianceWriter | None = None
+    status_writer: _StatusWriter | None = None
     pm = registry.plugin_manager
     prog: _Progress | None = None
     router: Router | None = None
@@ -221,6 +240,8 @@ def run_pipeline(
                 router.tap(cfg.output.trajectory, writer.write)  # type: ignore[arg-type]
                 cov_writer = _CovarianceWriter(out / "trajectory_cov.csv")
                 router.tap(cfg.output.trajectory, cov_writer.write)  # type: ignore[arg-type]
+                status_writer = _StatusWriter(out / "trajectory_status.csv")
+                router.tap(cfg.output.trajectory, status_writer.write)  # type: ignore[arg-type]
             if keep_poses:
                 router.tap(cfg.output.trajectory, result.poses.append)  # type: ignore[arg-type]
             if on_pose is not None:
@@ -261,6 +282,8 @@ def run_pipeline(
             writer.close()
         if cov_writer is not None:
             cov_writer.close()
+        if status_writer is not None:
+            status_writer.close()
         with contextlib.suppress(Exception):
             reader.close()
         summary.update(_summarize(router, sched, writer, t_perf0, result))

@@ -39,6 +39,8 @@ def register(sub: Any) -> None:
     p.add_argument("--planar", action="store_true", help="2D estimators: compare x, y and yaw only")
     p.add_argument("--gap", type=float, help="coverage: pose intervals longer than this are gaps, s "
                                              "(default: 3x the estimate's median interval)")
+    p.add_argument("--keep-placeholders", action="store_true",
+                   help="run directory: also evaluate poses whose status is initializing or lost (placeholders)")
     p.add_argument("--cov", help="csv of the estimate's covariance per pose (t_s + 9 or 36 entries) for NEES")
     p.add_argument("--output", "-o", help="where to write eval.md, eval.json and the plots "
                                           "(default: the run directory, or none for files)")
@@ -100,10 +102,13 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from fusionkit.eval.evaluate import EvalOptions, evaluate
     from fusionkit.eval.metrics import parse_delta
     from fusionkit.eval.report import eval_rows, write_eval_report
-    from fusionkit.eval.sources import load_covariance, load_estimate, load_reference
+    from fusionkit.eval.sources import drop_placeholders, load_covariance, load_estimate, load_reference
 
     est, est_name = load_estimate(args.est, args.est_format, args.est_topic, args.times)
     est_dir = Path(args.est) if Path(args.est).is_dir() else None
+    dropped = 0
+    if est_dir is not None and not args.keep_placeholders:
+        est, dropped = drop_placeholders(est, est_dir)
     if args.ref is None:
         if est_dir is None:
             raise InputError(f"{args.est}: a trajectory file needs --ref (a run directory brings its truth.tum)")
@@ -125,6 +130,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
         except InputError as exc:
             logging.getLogger(__name__).warning("NEES skipped: %s", exc)
     res = evaluate(est, ref, opts, covariance=cov, names={"est": est_name, "ref": ref_name})
+    if dropped:
+        res.notes.append(f"{dropped} placeholder poses (status initializing or lost) left out; "
+                         "--keep-placeholders keeps them")
     out = Path(args.output) if args.output else est_dir
     if out is not None:
         files = write_eval_report(res, out, plots=not args.no_plots)

@@ -182,11 +182,17 @@ def evaluate(est: Trajectory, ref: Trajectory, options: EvalOptions | None = Non
             e = Ea.p[:, :2] - Rm.p[:, :2]
             Rz = S.R[:2, :2]
             C2 = (S.s**2) * (Rz @ C2 @ Rz.T)
-            res.nees_pos = np.einsum("ni,ni->n", e, np.linalg.solve(C2, e[..., None])[..., 0])
-            res.nees_dof = 2
+            try:
+                res.nees_pos = np.einsum("ni,ni->n", e, np.linalg.solve(C2, e[..., None])[..., 0])
+                res.nees_dof = 2
+            except np.linalg.LinAlgError:
+                notes.append("NEES: skipped, a pose covariance is singular")
             notes.append("NEES: planar mode, position x, y only (2 DoF)")
         else:
-            res.nees_pos, res.nees_rot = nees(Ea, Rm, C, S)
+            try:
+                res.nees_pos, res.nees_rot = nees(Ea, Rm, C, S)
+            except np.linalg.LinAlgError:
+                notes.append("NEES: skipped, a pose covariance is singular")
     else:
         notes.append("NEES: skipped, the estimate has no covariance (TUM/KITTI files carry none; "
                      "pass --cov FILE)")

@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from fusionkit.core.node import RecordingReader
 from fusionkit.core.types import ImuSample, PoseEstimate
 from fusionkit.errors import InputError
-from fusionkit.io.trajectory import Trajectory, read_trajectory
+from fusionkit.io.trajectory import Trajectory, parse_time_ns, read_trajectory
 
 __all__ = [
     "ImuData",
@@ -62,6 +62,36 @@ def load_estimate(arg: str, fmt: str | None = None, topic: str | None = None,
     if not path.exists():
         raise InputError(f"{arg}: no such file or run directory")
     return read_trajectory(path, fmt, topic=topic, times=times), str(path) + (f":{topic}" if topic else "")
+
+
+#: Pose statuses that mark placeholders, not estimates (a tracker before its first map, or lost).
+PLACEHOLDER_STATUSES = frozenset({"initializing", "lost"})
+
+
+def drop_placeholders(est: Trajectory, run_dir: Path) -> tuple[Trajectory, int]:
+    """Keep the poses of a run whose status (``trajectory_status.csv``) is not a placeholder.
+
+    Returns the kept trajectory and how many poses were dropped; a run without the status file is
+    returned whole."""
+    status_file = run_dir / "trajectory_status.csv"
+    if not status_file.is_file():
+        return est, 0
+    bad: set[int] = set()
+    for lineno, line in enumerate(status_file.read_text(encoding="utf-8").splitlines(), 1):
+        if not line or line.startswith("#"):
+            continue
+        t_s, _, status = line.partition(",")
+        if not status:
+            raise InputError(f"{status_file}:{lineno}: expected 't_s,status', got {line!r}")
+        if status.strip() in PLACEHOLDER_STATUSES:
+            bad.add(parse_time_ns(t_s))
+    if not bad:
+        return est, 0
+    keep = np.array([int(t) not in bad for t in est.t_ns], dtype=bool)
+    if not keep.any():
+        kinds = ", ".join(sorted(PLACEHOLDER_STATUSES))
+        raise InputError(f"{run_dir}: every pose of the run is a placeholder ({kinds}); --keep-placeholders")
+    return Trajectory(est.t_ns[keep], est.p_m[keep], est.quat_xyzw[keep]), int((~keep).sum())
 
 
 def load_reference(arg: str, fmt: str | None = None, topic: str | None = None,

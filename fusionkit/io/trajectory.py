@@ -36,6 +36,7 @@ __all__ = [
     "check_finite",
     "format_tum_line",
     "guess_trajectory_format",
+    "parse_time_ns",
     "read_euroc_csv",
     "read_kitti",
     "read_trajectory",
@@ -148,7 +149,8 @@ class Trajectory:
                 for t, p, q in zip(self.t_ns, self.p_m, self.quat_xyzw, strict=True)]
 
 
-def _parse_time_ns(token: str) -> int:
+def parse_time_ns(token: str) -> int:
+    """Seconds as written in a trajectory file (``1403715273.262142976``) -> exact integer nanoseconds."""
     if "e" in token.lower():
         return round(float(token) * 1e9)
     sign = -1 if token.startswith("-") else 1
@@ -175,7 +177,7 @@ def read_tum(path: str | Path) -> Trajectory:
         if len(parts) != 8:
             raise InputError(f"{path}:{lineno}: expected 8 columns (t x y z qx qy qz qw), got {len(parts)}")
         try:
-            t = _parse_time_ns(parts[0])
+            t = parse_time_ns(parts[0])
             vals = [float(v) for v in parts[1:]]
         except ValueError:
             raise InputError(f"{path}:{lineno}: expected numbers, got {s!r}") from None
@@ -208,7 +210,7 @@ def read_kitti_times(path: str | Path) -> NDArray[np.int64]:
         if not s or s.startswith("#"):
             continue
         try:
-            out.append(_parse_time_ns(s.split()[0]))
+            out.append(parse_time_ns(s.split()[0]))
         except ValueError:
             raise InputError(f"{path}:{lineno}: expected a time in seconds, got {s!r}") from None
     return np.array(out, dtype=np.int64)

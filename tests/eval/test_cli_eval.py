@@ -12,6 +12,7 @@ import pytest
 from fusionkit.cli import main
 from fusionkit.commands.pipeline import demo_config_path
 from fusionkit.eval import evaluate
+from fusionkit.eval.sources import drop_placeholders
 from fusionkit.io.trajectory import Trajectory, read_trajectory, write_tum
 from fusionkit.runner import run_pipeline
 
@@ -35,7 +36,10 @@ def test_eval_of_a_run_directory_writes_report_and_plots(run_dir: Path, capsys: 
     out = capsys.readouterr().out
     assert "ATE RMSE" in out and "report:" in out
     data = json.loads((run_dir / "eval.json").read_text())
-    want = evaluate(read_trajectory(run_dir / "trajectory.tum"), read_trajectory(run_dir / "truth.tum"))
+    # the dead reckoning's "initializing" poses (before its biases are calibrated) are placeholders
+    est, dropped = drop_placeholders(read_trajectory(run_dir / "trajectory.tum"), run_dir)
+    assert dropped > 0
+    want = evaluate(est, read_trajectory(run_dir / "truth.tum"))
     assert data["ate_m"]["rmse"] == pytest.approx(want.ate.rmse, rel=1e-12)
     assert [r["delta"] for r in data["rpe"]] == ["1s", "2m"]
     assert 0.5 < data["coverage"]["fraction"] <= 1.0
