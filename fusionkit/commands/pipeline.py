@@ -71,11 +71,13 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def _print_accuracy(out: Path) -> None:
     """ATE (SE3 alignment only: no scale fitted) and the Sim(3) scale error against the walk's truth."""
     from fusionkit.eval.evaluate import EvalOptions, evaluate
+    from fusionkit.eval.sources import drop_placeholders
     from fusionkit.io.trajectory import read_tum
 
     if not (out / "truth.tum").is_file():
         return
-    res = evaluate(read_tum(out / "trajectory.tum"), read_tum(out / "truth.tum"), EvalOptions(align="se3"))
+    est, _ = drop_placeholders(read_tum(out / "trajectory.tum"), out)  # poses before the IMU is calibrated
+    res = evaluate(est, read_tum(out / "truth.tum"), EvalOptions(align="se3"))
     scale = res.scale_error_pct
     print(f"against the simulated truth: ATE RMSE {res.ate.rmse:.3f} m (SE3 alignment, no scale fitted)"
           + (f", scale error {scale:+.2f} %" if scale is not None else "")
