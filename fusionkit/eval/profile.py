@@ -126,7 +126,11 @@ def summarize_profile(path: str | Path) -> list[NodeProfile]:
     path_arr = np.array(paths)
     is_cycle = path_arr == "cycle"
     own = np.full(len(dur), np.nan)
-    own[is_cycle] = _own_cycle_times(start[is_cycle], dur[is_cycle])
+    # cycles nest only within one thread: nodes timed off the main thread are named node@thread
+    thread_of = np.array([n.partition("@")[2] for n in nodes])
+    for th in sorted(set(thread_of.tolist())):
+        sel = is_cycle & (thread_of == th)
+        own[sel] = _own_cycle_times(start[sel], dur[sel])
     out = []
     for node in sorted(set(nodes)):
         m = node_arr == node

@@ -188,6 +188,12 @@ class LocalMapper:
 
     # ---- the work
     def _process(self, kf: Keyframe) -> None:
+        t0 = time.perf_counter()
+        self._process_steps(kf)
+        if self._record is not None:
+            self._record("cycle", t0, time.perf_counter() - t0)
+
+    def _process_steps(self, kf: Keyframe) -> None:
         self._timed("keyframe_insertion", lambda: self._insert(kf))
         self._timed("map_point_culling", lambda: self._cull_points(kf))
         self._timed("create_new_map_points", lambda: self._triangulate(kf))

@@ -6,6 +6,7 @@ Optional inputs: ``prior`` (poses, e.g. IMU dead reckoning or the fusion graph) 
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from typing import ClassVar
 
@@ -55,9 +56,18 @@ class OrbTracker:
         self._prior_twists: deque[tuple[int, Arr, Arr]] = deque(maxlen=400)
 
     def _record_task(self, task: str, start_s: float, duration_s: float) -> None:
-        """Back-end timings: appended as records of their own (the profiler's task stack is per thread)."""
-        if self.ctx.profiler.enabled:
-            self.ctx.profiler.records.append(TaskRecord(self.name, f"local_mapping/{task}", start_s, duration_s))
+        """Back-end timings, appended as records of their own.
+
+        Inline mapping is part of the tracking cycle (``local_mapping/<task>``); a mapping thread is
+        reported as ``<node>@<thread>`` with one cycle per keyframe it processed."""
+        if not self.ctx.profiler.enabled:
+            return
+        thread = threading.current_thread()
+        if thread is threading.main_thread():
+            if task != "cycle":
+                self.ctx.profiler.records.append(TaskRecord(self.name, f"local_mapping/{task}", start_s, duration_s))
+        else:
+            self.ctx.profiler.records.append(TaskRecord(f"{self.name}@{thread.name}", task, start_s, duration_s))
 
     # ---- inputs
     def process(self, port: str, record: Record) -> None:
