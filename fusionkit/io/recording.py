@@ -53,6 +53,14 @@ _WARN_FIRST = 3
 
 def nonfinite_field(rec: Record, allow: Iterable[str] = ()) -> str | None:
     """The first field of ``rec`` that must be finite and is not, or None."""
+    if type(rec) is ImuSample and not allow:  # the high-rate case, checked without the generic loop
+        acc, gyr = rec.accel_m_s2, rec.gyro_rad_s
+        if type(acc) is np.ndarray and type(gyr) is np.ndarray and acc.size == 3 and gyr.size == 3:
+            if not math.isfinite(sum(acc.tolist())):
+                return "accel_m_s2"
+            if not math.isfinite(sum(gyr.tolist())):
+                return "gyro_rad_s"
+            return None
     allowed = set(allow)
     for name in FINITE_FIELDS.get(type(rec), ()):
         if name in allowed:
