@@ -95,23 +95,30 @@ def _check_streams(graph: Graph, reader: RecordingReader, source: str) -> dict[s
     return mapping
 
 
-class _CovarianceWriter:
-    """Streams ``t_s`` + 36 covariance entries per pose, one flushed line each, opened at the first one."""
+class _PoseLines:
+    """Streams one flushed line per pose beside the trajectory (``line`` returns None to skip a pose).
 
-    def __init__(self, path: Path) -> None:
-        self.path = path
+    The file is created with its header at the first line, or at once with ``eager``."""
+
+    def __init__(self, path: Path, header: str, line: Callable[[PoseEstimate], str | None], *,
+                 eager: bool = False) -> None:
+        self.path, self.header, self.line = path, header, line
         self._f: Any = None
+        if eager:
+            self._open()
+
+    def _open(self) -> None:
+        self._f = open(self.path, "w", encoding="utf-8")  # noqa: SIM115
+        self._f.write(self.header)
+        self._f.flush()
 
     def write(self, pose: PoseEstimate) -> None:
-        if pose.covariance is None:
-            return
-        C = np.asarray(pose.covariance, dtype=float)
-        if C.shape != (6, 6):
+        text = self.line(pose)
+        if text is None:
             return
         if self._f is None:
-            self._f = open(self.path, "w", encoding="utf-8")  # noqa: SIM115
-            self._f.write("# t_s, then the 6x6 covariance of (x, y, z, rx, ry, rz), row-major\n")
-        self._f.write(t_ns_to_str(pose.t_ns) + "," + ",".join(repr(float(v)) for v in C.ravel()) + "\n")
+            self._open()
+        self._f.write(text)
         self._f.flush()
 
     def close(self) -> None:
@@ -120,20 +127,15 @@ class _CovarianceWriter:
             self._f = None
 
 
-class _StatusWriter:
-    """Streams ``t_s,status`` per pose, one flushed line each."""
+def _covariance_line(pose: PoseEstimate) -> str | None:
+    C = None if pose.covariance is None else np.asarray(pose.covariance, dtype=float)
+    if C is None or C.shape != (6, 6):
+        return None
+    return t_ns_to_str(pose.t_ns) + "," + ",".join(repr(float(v)) for v in C.ravel()) + "\n"
 
-    def __init__(self, path: Path) -> None:
-        self._f: Any = open(path, "w", encoding="utf-8")  # noqa: SIM115
-        self._f.write("# t_s,status\n")
-        self._f.flush()
 
-    def write(self, pose: PoseEstimate) -> None:
-        self._f.write(f"{t_ns_to_str(pose.t_ns)},{pose.status}\n")
-        self._f.flush()
-
-    def close(self) -> None:
-        self._f.close()
+def _status_line(pose: PoseEstimate) -> str:
+    return f"{t_ns_to_str(pose.t_ns)},{pose.status}\n"
 
 
 class _Progress:
@@ -215,8 +217,7 @@ def run_pipeline(
     }
     result = RunResult(summary, out)
     writer: TumStreamWriter | None = None
-    cov_writer: _CovarianceWriter | None = None
-    status_writer: _StatusWriter | None = None
+    side_writers: list[_PoseLines] = []
     pm = registry.plugin_manager
     prog: _Progress | None = None
     router: Router | None = None
@@ -238,10 +239,14 @@ def run_pipeline(
             if out is not None:
                 writer = TumStreamWriter(out / "trajectory.tum")
                 router.tap(cfg.output.trajectory, writer.write)  # type: ignore[arg-type]
-                cov_writer = _CovarianceWriter(out / "trajectory_cov.csv")
-                router.tap(cfg.output.trajectory, cov_writer.write)  # type: ignore[arg-type]
-                status_writer = _StatusWriter(out / "trajectory_status.csv")
-                router.tap(cfg.output.trajectory, status_writer.write)  # type: ignore[arg-type]
+                side_writers = [
+                    _PoseLines(out / "trajectory_cov.csv",
+                               "# t_s, then the 6x6 covariance of (x, y, z, rx, ry, rz), row-major\n",
+                               _covariance_line),
+                    _PoseLines(out / "trajectory_status.csv", "# t_s,status\n", _status_line, eager=True),
+                ]
+                for side in side_writers:
+                    router.tap(cfg.output.trajectory, side.write)  # type: ignore[arg-type]
             if keep_poses:
                 router.tap(cfg.output.trajectory, result.poses.append)  # type: ignore[arg-type]
             if on_pose is not None:
@@ -280,10 +285,8 @@ def run_pipeline(
             prog.close()
         if writer is not None:
             writer.close()
-        if cov_writer is not None:
-            cov_writer.close()
-        if status_writer is not None:
-            status_writer.close()
+        for side in side_writers:
+            side.close()
         with contextlib.suppress(Exception):
             reader.close()
         summary.update(_summarize(router, sched, writer, t_perf0, result))
