@@ -6,6 +6,7 @@ what is wrong (the reader names the bag, topic and message).
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -24,7 +25,8 @@ from fusionkit.core.types import (
     TwistEstimate,
 )
 
-__all__ = ["CONVERTERS", "BadMessageError", "ConvertContext", "frame", "stamp_ns", "transform_matrix"]
+__all__ = ["CONVERTERS", "IMU_CDR_TYPES", "IMU_TYPE", "BadMessageError", "ConvertContext", "ImuFields", "frame",
+           "imu_fields", "imu_fields_cdr", "imu_record", "stamp_ns", "transform_matrix"]
 
 
 class BadMessageError(Exception):
@@ -70,15 +72,67 @@ def _cov6(c: Any) -> NDArray[np.float64] | None:
     return None if not m.any() else m
 
 
-def imu(msg: Any, t_ns: int, ctx: ConvertContext) -> Record:
-    # this runs for every IMU message: attribute reads and tuple-built arrays keep it cheap
-    w, a, o = msg.angular_velocity, msg.linear_acceleration, msg.orientation
-    orient = None
+#: What the IMU paths below pass on: ``(header stamp ns, frame id, gyro xyz, accel xyz, orientation xyzw or None)``.
+ImuFields = tuple[int, str, tuple[float, float, float], tuple[float, float, float],
+                  tuple[float, float, float, float] | None]
+
+IMU_TYPE = "sensor_msgs/msg/Imu"
+
+#: The message types whose layout :func:`imu_fields_cdr` decodes by hand; a bag whose own definitions
+#: of these differ from rosbags' default ROS 2 store is deserialized by rosbags instead.
+IMU_CDR_TYPES = (IMU_TYPE, "std_msgs/msg/Header", "builtin_interfaces/msg/Time", "geometry_msgs/msg/Quaternion",
+                 "geometry_msgs/msg/Vector3")
+
+_CDR_IMU_HEAD = struct.Struct("<4xiII")  # encapsulation header, stamp sec (int32), nanosec, frame_id length
+_CDR_IMU_BODY = struct.Struct("<37d")  # orientation 4, cov 9, angular velocity 3, cov 9, acceleration 3, cov 9
+
+
+def _orientation(o: tuple[float, float, float, float], cov0: float) -> tuple[float, float, float, float] | None:
     # REP-145: covariance[0] == -1 means no orientation estimate; all zeros means none either
-    if msg.orientation_covariance[0] != -1.0 and (o.x or o.y or o.z or o.w):
-        orient = np.array((o.x, o.y, o.z, o.w), dtype=np.float64)
-    return ImuSample(t_ns, np.array((w.x, w.y, w.z), dtype=np.float64), np.array((a.x, a.y, a.z), dtype=np.float64),
-                     frame(msg.header.frame_id), orient)
+    return o if cov0 != -1.0 and (o[0] or o[1] or o[2] or o[3]) else None
+
+
+def imu_fields(msg: Any) -> ImuFields:
+    """The fields fusionkit uses of a sensor_msgs/Imu deserialized by rosbags."""
+    w, a, o = msg.angular_velocity, msg.linear_acceleration, msg.orientation
+    return (stamp_ns(msg.header.stamp), frame(msg.header.frame_id), (w.x, w.y, w.z), (a.x, a.y, a.z),
+            _orientation((o.x, o.y, o.z, o.w), float(msg.orientation_covariance[0])))
+
+
+def imu_fields_cdr(raw: bytes | memoryview) -> ImuFields | None:
+    """The same fields read straight from a little-endian CDR sensor_msgs/Imu (ROS 2), or None.
+
+    sensor_msgs/Imu is a header (int32 sec, uint32 nanosec, a NUL-terminated string) followed by 37
+    float64s aligned to 8 bytes, so its values can be unpacked in one call instead of building rosbags'
+    nested message objects.  None (let rosbags deserialize it, and report any error) for anything else:
+    big-endian or other encapsulation, a bad string, a size that is not this layout's.
+    """
+    n_raw = len(raw)
+    if n_raw < 16 or raw[0] != 0 or raw[1] != 1:
+        return None
+    sec, nanosec, n = _CDR_IMU_HEAD.unpack_from(raw)
+    str_end = 16 + n
+    if n < 1 or str_end > n_raw or raw[str_end - 1] != 0:
+        return None
+    pos = 4 + ((12 + n + 7) & ~7)  # CDR aligns to the data after the 4-byte encapsulation header
+    if not 0 <= n_raw - (pos + 296) <= 3:
+        return None
+    try:
+        frame_id = bytes(raw[16:str_end - 1]).decode()
+    except UnicodeDecodeError:
+        return None
+    v = _CDR_IMU_BODY.unpack_from(raw, pos)
+    return (sec * 1_000_000_000 + nanosec, frame(frame_id), v[13:16], v[25:28], _orientation(v[0:4], v[4]))
+
+
+def imu_record(f: ImuFields, t_ns: int) -> ImuSample:
+    o = f[4]
+    return ImuSample(t_ns, np.array(f[2], dtype=np.float64), np.array(f[3], dtype=np.float64), f[1],
+                     None if o is None else np.array(o, dtype=np.float64))
+
+
+def imu(msg: Any, t_ns: int, ctx: ConvertContext) -> Record:
+    return imu_record(imu_fields(msg), t_ns)
 
 
 def odometry(msg: Any, t_ns: int, ctx: ConvertContext) -> Record:

@@ -30,7 +30,7 @@ from __future__ import annotations
 import logging
 import weakref
 from collections import deque
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -46,11 +46,17 @@ from fusionkit.plugins.rosbag.config import RosbagConfig
 from fusionkit.plugins.rosbag.convert import (
     CONVERTERS,
     EXTRA_STREAMS,
+    IMU_CDR_TYPES,
+    IMU_TYPE,
     TF_TYPE,
     BadMessageError,
     ConvertContext,
     Converter,
+    ImuFields,
     frame,
+    imu_fields,
+    imu_fields_cdr,
+    imu_record,
     stamp_ns,
     transform_matrix,
 )
@@ -270,10 +276,15 @@ class RosbagReader:
             yield t_bag, k, msg
 
     def _messages_multi(self, topics: set[str]) -> Iterator[tuple[str, int, int, Any]]:
-        """``(topic, bag time ns, message number in its topic, message)`` of several topics in bag order."""
+        """``(topic, bag time ns, message number in its topic, message)`` of several topics in bag order.
+
+        A message is what rosbags deserializes, except on sensor_msgs/Imu topics: there it is the
+        :data:`~fusionkit.plugins.rosbag.convert.ImuFields` tuple (see :func:`_decoder`).
+        """
         reader = self._open()
         try:
             conns = [c for c in reader.connections if c.topic in topics]
+            decoders = {id(c): _decoder(reader, c) for c in conns}
             it = reader.messages(connections=conns)
             counts = dict.fromkeys(topics, 0)
             while True:
@@ -287,7 +298,7 @@ class RosbagReader:
                                      f"(truncated or corrupt bag?): {_one_line(exc)}") from None
                 k = counts[conn.topic] = counts[conn.topic] + 1
                 try:
-                    msg = reader.deserialize(raw, conn.msgtype)
+                    msg = decoders[id(conn)](raw)
                 except Exception as exc:
                     raise InputError(f"{self.path}: {conn.topic} message {k}: cannot deserialize {conn.msgtype}: "
                                      f"{_one_line(exc)}") from None
@@ -307,6 +318,20 @@ class RosbagReader:
         yield from token.shared.pull(token)
 
     def _records(self, s: _Stream, messages: Iterator[tuple[int, int, Any]]) -> Iterator[tuple[int, Record]]:
+        if s.msgtype == IMU_TYPE:
+            return self._imu_records(messages)
+        return self._converted(s, messages)
+
+    def _imu_records(self, messages: Iterator[tuple[int, int, ImuFields]]) -> Iterator[tuple[int, Record]]:
+        # the high-rate case: no converter context, no per-message branches
+        if self.config.time_source == "header":
+            for _, k, f in messages:
+                yield k, imu_record(f, f[0])
+        else:
+            for t_bag, k, f in messages:
+                yield k, imu_record(f, t_bag)
+
+    def _converted(self, s: _Stream, messages: Iterator[tuple[int, int, Any]]) -> Iterator[tuple[int, Record]]:
         ctx = ConvertContext(s.name, self.config.body_frame, self.config.image_mode)
         header_time = self.config.time_source == "header"
         conv = s.convert
@@ -397,6 +422,31 @@ def _default_typestore() -> Any:
 
         _TYPESTORE.append(get_typestore(Stores.LATEST))
     return _TYPESTORE[0]
+
+
+def _decoder(reader: Any, conn: Any) -> Callable[[bytes], Any]:
+    """How the messages of ``conn`` are decoded: rosbags' ``deserialize``, except for sensor_msgs/Imu.
+
+    Imu messages become :data:`~fusionkit.plugins.rosbag.convert.ImuFields`.  In a ROS 2 CDR bag whose
+    Imu, Header, Time, Quaternion and Vector3 definitions are those of rosbags' default store, the
+    fields are unpacked straight from the bytes (:func:`~fusionkit.plugins.rosbag.convert.imu_fields_cdr`,
+    several times faster than building rosbags' nested objects); any message that does not fit that
+    layout exactly, and every other bag, goes through rosbags.
+    """
+    deserialize = reader.deserialize
+    msgtype = conn.msgtype
+    if msgtype != IMU_TYPE:
+        return lambda raw: deserialize(raw, msgtype)
+    if _standard_cdr_imu(reader, conn):
+        return lambda raw: imu_fields_cdr(raw) or imu_fields(deserialize(raw, msgtype))
+    return lambda raw: imu_fields(deserialize(raw, msgtype))
+
+
+def _standard_cdr_imu(reader: Any, conn: Any) -> bool:
+    if not getattr(reader, "is2", False) or getattr(conn.ext, "serialization_format", None) != "cdr":
+        return False
+    have, want = reader.typestore.fielddefs, _default_typestore().fielddefs
+    return all(t in want and have.get(t) == want[t] for t in IMU_CDR_TYPES)
 
 
 def _one_line(exc: BaseException) -> str:
