@@ -1,7 +1,10 @@
 """ROS 1 ``.bag`` files and ROS 2 bags (a sqlite3 folder with ``metadata.yaml``, or an ``.mcap`` file).
 
-Read with rosbags' ``AnyReader``: ROS 1 bags and ROS 2 bags carry their own message definitions;
-where a ROS 2 bag has none, the definitions of the latest ROS 2 distribution are used.
+Opened with rosbags' ``AnyReader``: ROS 1 bags and ROS 2 bags carry their own message definitions;
+where a ROS 2 bag has none, the definitions of the latest ROS 2 distribution are used.  Those are parsed
+once per reader; each pass over the bag then reads it with rosbags' ROS 1 or ROS 2 ``Reader`` and
+deserializes with them.  sensor_msgs/Imu in the standard little-endian CDR layout is unpacked directly
+(bit for bit what rosbags gives); every other message is deserialized by rosbags.
 
 Streams (see :class:`~fusionkit.plugins.rosbag.config.RosbagConfig`): ``input.params.topics`` maps
 stream names to topics; without it every topic of a readable type is a stream named after its topic.
@@ -163,7 +166,7 @@ class RosbagReader:
         self.path = _bag_path(source)
         self.config = config
         self.guard = RecordGuard(config.on_bad_record)
-        reader = self._open()
+        reader = self._open_any()
         try:
             self._topics: dict[str, tuple[str, int]] = {}
             for c in reader.connections:
@@ -171,6 +174,9 @@ class RosbagReader:
                 self._topics[c.topic] = (mt, n + int(c.msgcount))
             self._span = (int(reader.start_time), int(reader.end_time)) if reader.message_count else None
             self.is_ros2 = bool(getattr(reader, "is2", False))
+            # the bag's message definitions, parsed once: every later pass deserializes with them (and
+            # keeps the deserializers rosbags generates for them) instead of parsing them again
+            self._typestore = reader.typestore
         finally:
             reader.close()
         #: topic -> message type of the topics no stream can be read from
@@ -192,7 +198,8 @@ class RosbagReader:
 
     # -- opening -----------------------------------------------------------------------------------
 
-    def _open(self) -> Any:
+    def _open_any(self) -> Any:
+        """rosbags' ``AnyReader``, open: connections, times and the bag's message definitions."""
         from rosbags.highlevel import AnyReader
 
         if not self.path.exists():
@@ -201,6 +208,20 @@ class RosbagReader:
             reader = AnyReader([self.path], default_typestore=_default_typestore())
             reader.open()
         except Exception as exc:  # rosbags raises several types (ReaderError, struct.error, ...)
+            raise InputError(f"{self.path}: cannot open as a ROS bag: {_one_line(exc)}") from None
+        return reader
+
+    def _open(self) -> Any:
+        """rosbags' ROS 1 or ROS 2 reader, open, for one pass (messages are deserialized with ``_typestore``)."""
+        from rosbags.rosbag1 import Reader as Reader1
+        from rosbags.rosbag2 import Reader as Reader2
+
+        if not self.path.exists():
+            raise InputError(f"{self.path}: no such bag")
+        try:
+            reader = (Reader2 if self.is_ros2 else Reader1)(self.path)
+            reader.open()
+        except Exception as exc:
             raise InputError(f"{self.path}: cannot open as a ROS bag: {_one_line(exc)}") from None
         return reader
 
@@ -284,7 +305,7 @@ class RosbagReader:
         reader = self._open()
         try:
             conns = [c for c in reader.connections if c.topic in topics]
-            decoders = {id(c): _decoder(reader, c) for c in conns}
+            decoders = {id(c): _decoder(self._typestore, self.is_ros2, c) for c in conns}
             it = reader.messages(connections=conns)
             counts = dict.fromkeys(topics, 0)
             while True:
@@ -424,8 +445,8 @@ def _default_typestore() -> Any:
     return _TYPESTORE[0]
 
 
-def _decoder(reader: Any, conn: Any) -> Callable[[bytes], Any]:
-    """How the messages of ``conn`` are decoded: rosbags' ``deserialize``, except for sensor_msgs/Imu.
+def _decoder(typestore: Any, ros2: bool, conn: Any) -> Callable[[bytes], Any]:
+    """How the messages of ``conn`` are decoded: rosbags' deserializer, except for sensor_msgs/Imu.
 
     Imu messages become :data:`~fusionkit.plugins.rosbag.convert.ImuFields`.  In a ROS 2 CDR bag whose
     Imu, Header, Time, Quaternion and Vector3 definitions are those of rosbags' default store, the
@@ -433,19 +454,19 @@ def _decoder(reader: Any, conn: Any) -> Callable[[bytes], Any]:
     several times faster than building rosbags' nested objects); any message that does not fit that
     layout exactly, and every other bag, goes through rosbags.
     """
-    deserialize = reader.deserialize
+    deserialize = typestore.deserialize_cdr if ros2 else typestore.deserialize_ros1
     msgtype = conn.msgtype
     if msgtype != IMU_TYPE:
         return lambda raw: deserialize(raw, msgtype)
-    if _standard_cdr_imu(reader, conn):
+    if ros2 and _standard_cdr_imu(typestore, conn):
         return lambda raw: imu_fields_cdr(raw) or imu_fields(deserialize(raw, msgtype))
     return lambda raw: imu_fields(deserialize(raw, msgtype))
 
 
-def _standard_cdr_imu(reader: Any, conn: Any) -> bool:
-    if not getattr(reader, "is2", False) or getattr(conn.ext, "serialization_format", None) != "cdr":
+def _standard_cdr_imu(typestore: Any, conn: Any) -> bool:
+    if getattr(conn.ext, "serialization_format", None) != "cdr":
         return False
-    have, want = reader.typestore.fielddefs, _default_typestore().fielddefs
+    have, want = typestore.fielddefs, _default_typestore().fielddefs
     return all(t in want and have.get(t) == want[t] for t in IMU_CDR_TYPES)
 
 
