@@ -8,6 +8,7 @@ from pydantic import Field, model_validator
 
 from fusionkit.core.config import FrameId, StrictModel
 
+Angle = Literal["roll", "pitch", "yaw"]
 Dim = Literal["x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz"]
 
 _PORT_OF_MODEL = {"pose": "pose", "visual_pose": "pose", "position": "pose", "gps": "gps", "velocity": "twist"}
@@ -51,6 +52,20 @@ class SourceConfig(StrictModel):
                                             "then more likely wrong); counted as <port>_gate_overrides")
     timeout_s: float = Field(1.0, gt=0, description="No data for this long, s: warn, count and predict only "
                                                     "until it returns")
+    metric_noise: bool = Field(False, description="visual_pose: position_std_m is in metres and is turned into "
+                                                  "visual units by the current scale estimate (a map whose scale "
+                                                  "shrinks gets a proportionally smaller noise); False: visual "
+                                                  "units")
+    reanchor_s: float | None = Field(None, gt=0, description="visual_pose: tie the map frame to the world again "
+                                     "through the current estimate every this many seconds, s, so that poses are "
+                                     "fused relative to the latest anchor (a monocular map's scale drifts; like "
+                                     "keyframe-to-keyframe motions); None: tie once at the map's first pose")
+    reanchor_after_rejections: int | None = Field(None, ge=1, description="visual_pose: after this many gated-out "
+                                                  "poses in a row, tie the map again and let its scale be found "
+                                                  "anew (sigma reanchor_scale_std_frac); counted as "
+                                                  "<port>_scale_resets; None: never")
+    reanchor_scale_std_frac: float = Field(0.5, gt=0, description="visual_pose: scale sigma after such a "
+                                           "reset, as a fraction of the scale")
 
     @model_validator(mode="after")
     def _dims_fit(self) -> SourceConfig:
@@ -64,10 +79,14 @@ class SourceConfig(StrictModel):
 
 
 class InitConfig(StrictModel):
-    mode: Literal["static", "gps_track"] = Field("static", description="static: stand still for static_samples "
-                                                 "IMU samples (tilt from gravity, gyro bias from the mean rate, "
-                                                 "yaw 0); gps_track: take position, velocity and heading from "
-                                                 "the first two fixes of a gps/position source (moving vehicles)")
+    mode: Literal["static", "gps_track", "imu_orientation"] = Field(
+        "static", description="static: stand still for static_samples IMU samples (tilt from gravity, gyro bias "
+                              "from the mean rate, yaw 0); gps_track: take position, velocity and heading from "
+                              "the first two fixes of a gps/position source (moving vehicles; the direction of "
+                              "travel in the body is that of the latest body-frame velocity record, else the "
+                              "IMU's x axis); imu_orientation: start at the first IMU sample that carries an "
+                              "orientation (an AHRS/INS attitude), R_world_imu from it, the output frame at the "
+                              "world origin, velocity 0 with velocity_std_m_s, gyro bias 0 (may be moving)")
     static_samples: int = Field(200, ge=1, description="IMU samples averaged for the static start")
     position_std_m: float = Field(0.01, gt=0, description="Initial position sigma, m")
     velocity_std_m_s: float = Field(0.01, gt=0, description="Initial velocity sigma, m/s")
@@ -89,6 +108,23 @@ class InitConfig(StrictModel):
     scale_baseline_std_frac: float = Field(0.2, gt=0, description="Sigma of that first scale, as a fraction")
     gps_source: str | None = Field(None, description="gps_track: the source (input port) whose fixes start it")
     min_track_m: float = Field(2.0, gt=0, description="gps_track: distance between the two fixes, m")
+
+
+class ImuOrientationConfig(StrictModel):
+    """The IMU samples' own orientation (an AHRS or INS attitude, ``R_world_imu``) fused as a measurement
+    of the state's orientation, as robot_localization fuses an IMU's orientation."""
+
+    measures: list[Angle] = Field(min_length=1,
+        default_factory=lambda: list[Angle](["roll", "pitch", "yaw"]),
+        description="Fused angles, by name (all three: the full rotation; a subset: ZYX Euler angles, e.g. "
+                    "[roll, pitch] where the AHRS yaw is magnetic or broken)")
+    rotation_std_rad: float = Field(0.035, gt=0, description="Noise of each angle, one sigma, rad")
+    every: int = Field(1, ge=1, description="Fuse the orientation of one IMU sample in this many")
+    gate_probability: float = Field(0.999, gt=0, le=1, description="Mahalanobis gate, chi-square quantile "
+                                                                    "(1: no gating); rejections are counted")
+    max_consecutive_rejections: int = Field(20, ge=1, description="After this many gated-out orientations in a "
+                                            "row the next one is fused ungated (counted as "
+                                            "imu_orientation_gate_overrides)")
 
 
 class ZuptConfig(StrictModel):
@@ -131,6 +167,11 @@ class FusionConfig(StrictModel):
                                                              "new map after a loss takes the next one)")
     init: InitConfig = Field(default_factory=InitConfig, description="How the filter starts")
     zupt: ZuptConfig = Field(default_factory=ZuptConfig, description="Zero-velocity updates")
+    imu_orientation: ImuOrientationConfig | None = Field(None, description="Fuse the IMU samples' own "
+                                                         "orientation as a measurement; None: never")
+    output_frame: FrameId | None = Field(None, description="Frame whose pose the odom and map outputs carry "
+                                         "(e.g. base_link), looked up in the pipeline's frames relative to "
+                                         "imu_frame; None: the IMU's pose")
     sources: dict[str, SourceConfig] = Field(default_factory=dict, description="Input port (pose_*, gps_*, "
                                              "twist_*) -> how it is fused")
     map_session_in: str | None = Field(None, description="A map session (map_session.json of an earlier run): "
@@ -145,7 +186,8 @@ class FusionConfig(StrictModel):
     map_frame: FrameId = Field("map", description="Frame of the map output (takes GPS and absolute poses; "
                                                   "may jump)")
     odom_frame: FrameId = Field("odom", description="Frame of the odom output (continuous, never jumps)")
-    body_frame: FrameId = Field("base_link", description="child_frame_id of the outputs (the IMU's pose)")
+    body_frame: FrameId = Field("base_link", description="child_frame_id of the outputs (the IMU's pose, or "
+                                                        "output_frame's)")
 
     @model_validator(mode="after")
     def _ports_fit(self) -> FusionConfig:

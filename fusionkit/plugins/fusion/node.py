@@ -25,6 +25,7 @@ from fusionkit.core.node import NodeContext
 from fusionkit.core.state import State, imu_state_layout
 from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, Record, TwistEstimate, VelocitySync
 from fusionkit.errors import ConfigError, FusionkitError
+from fusionkit.plugins.fusion.aiding import OutputFrame, heading_yaw, start_from_orientation, velocity_at_imu
 from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
 from fusionkit.plugins.fusion.engine import FusionEngine, Measurement
 from fusionkit.plugins.fusion.geodesy import EnuOrigin
@@ -75,6 +76,8 @@ class _VisualMap:
     window: deque[tuple[int, F]]
     keyframes: list[F] = field(default_factory=list)  #: raw tracker positions, every 10th pose
     n: int = 0
+    anchor_t_ns: int = 0  #: when the map frame was last tied to the world (``reanchor_s``)
+    last_t_ns: int = 0  #: the map's latest pose
 
 
 class FusionEkf:
@@ -110,6 +113,13 @@ class FusionEkf:
         self.gates = {port: (None if src.gate_probability >= 1 else chi2_gate(self.models[port].dim,
                                                                                  src.gate_probability))
                       for port, src in config.sources.items()}
+        self._out = None if config.output_frame is None else OutputFrame(
+            self._lookup("output_frame", config.output_frame))
+        io = config.imu_orientation
+        self._orient_model = None if io is None else PoseMeasurement(self.layout, io.measures)
+        self._orient_gate = None if io is None or io.gate_probability >= 1 else chi2_gate(
+            len(io.measures), io.gate_probability)
+        self._body_v: F | None = None  # latest body-frame velocity direction (IMU frame), for gps_track
         self.engine: FusionEngine | None = None
         self._static: list[tuple[F, F]] = []
         self._recent_f: deque[F] = deque(maxlen=50)
@@ -135,14 +145,17 @@ class FusionEkf:
     def _extrinsic(self, port: str, src: SourceConfig) -> F:
         if src.sensor_frame is None:
             return np.eye(4)
+        return self._lookup(f"sources.{port}.sensor_frame", src.sensor_frame)
+
+    def _lookup(self, key: str, frame: str) -> F:
         try:
-            T = np.asarray(self.ctx.tree.lookup(self.c.imu_frame, src.sensor_frame))
+            T = np.asarray(self.ctx.tree.lookup(self.c.imu_frame, frame))
         except FusionkitError as exc:
-            raise ConfigError(f"node {self.name!r}: sources.{port}.sensor_frame: {exc}") from None
+            raise ConfigError(f"node {self.name!r}: {key}: {exc}") from None
         R = T[:3, :3]
         if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
-            raise ConfigError(f"node {self.name!r}: sources.{port}.sensor_frame: T_{self.c.imu_frame}_"
-                              f"{src.sensor_frame} is not a rigid transform (its rotation is not a rotation)")
+            raise ConfigError(f"node {self.name!r}: {key}: T_{self.c.imu_frame}_{frame} is not a rigid "
+                              "transform (its rotation is not a rotation)")
         return T
 
     def _model(self, port: str, src: SourceConfig) -> Any:
@@ -206,7 +219,9 @@ class FusionEkf:
             return
         v = (p - p1) / ((t_ns - t1) * 1e-9)
         f = np.mean(np.array(self._recent_f), axis=0)
-        R = _yaw_only(tilt_from_gravity(f), float(np.arctan2(v[1], v[0])))
+        heading = float(np.arctan2(v[1], v[0]))
+        R = (_yaw_only(tilt_from_gravity(f), heading) if self._body_v is None
+             else heading_yaw(tilt_from_gravity(f), self._body_v, heading))
         self._start(t_ns, State(self.layout, {"p": p, "v": v, "R": R}))
         self._track.clear()
 
@@ -221,6 +236,10 @@ class FusionEkf:
             self.ctx.count(f"{port}_unconfigured")
             self._warn_once(port, "port %r has no entry under sources; its records are ignored", port)
             return
+        if src.model == "velocity" and src.velocity_frame == "body" and isinstance(record, TwistEstimate):
+            v_i = self.T_imu_sensor[port][:3, :3] @ np.asarray(record.linear_m_s, dtype=float)
+            if float(np.linalg.norm(v_i)) > 0.1:  # direction of travel in the IMU frame, for gps_track
+                self._body_v = v_i / float(np.linalg.norm(v_i))
         if self.engine is not None:
             if port in self._timed_out:
                 self._timed_out.discard(port)
@@ -252,8 +271,15 @@ class FusionEkf:
         if self.engine is None:
             if self.c.init.mode == "static":
                 self._static_init(rec)
-            return
+                return
+            if self.c.init.mode != "imu_orientation" or rec.orientation_quat_xyzw is None:
+                return
+            p0, R0 = start_from_orientation(rec.orientation_quat_xyzw,
+                                            np.eye(4) if self._out is None else self._lookup(
+                                                "output_frame", str(self.c.output_frame)))
+            self._start(rec.t_ns, State(self.layout, {"p": p0, "R": R0}))
         eng = self.engine
+        assert eng is not None
         gyro, accel = rec.gyro_rad_s, rec.accel_m_s2
         if self.c.imu_average_samples > 1:
             self._avg.append((gyro, accel))
@@ -274,6 +300,8 @@ class FusionEkf:
         if eng.imu(rec.t_ns, gyro, accel, saturated, degraded) == "too_old":
             self.ctx.count("imu_too_old")
             return
+        if self._orient_model is not None and rec.orientation_quat_xyzw is not None:
+            self._fuse_orientation(eng, rec)
         if self.c.zupt.enabled:
             bg, ba = eng.flt.x["bg"], eng.flt.x["ba"]
             if self._still.update(rec.gyro_rad_s - bg, rec.accel_m_s2 - ba):
@@ -288,6 +316,24 @@ class FusionEkf:
         if self._n_imu % self.c.output_decimation == 0:
             self._check_timeouts(rec.t_ns)
             self._emit(rec.t_ns)
+
+    def _fuse_orientation(self, eng: FusionEngine, rec: ImuSample) -> None:
+        """The sample's own attitude (``R_world_imu``) as a measurement of the orientation."""
+        io = self.c.imu_orientation
+        assert io is not None and self._orient_model is not None and rec.orientation_quat_xyzw is not None
+        if self._n_imu % io.every:
+            return
+        gate = self._orient_gate
+        if self._rejections.get("imu_orientation", 0) >= io.max_consecutive_rejections and gate is not None:
+            gate = None
+            self.ctx.count("imu_orientation_gate_overrides")
+        z = (np.zeros(3), Rotation.from_quat(rec.orientation_quat_xyzw).as_matrix())
+        m = Measurement("imu_orientation", self._orient_model, z, np.eye(len(io.measures)) * io.rotation_std_rad**2,
+                        gate)
+        result = eng.measure(rec.t_ns, m)
+        self.ctx.count(f"imu_orientation_{result}")
+        self._rejections["imu_orientation"] = (self._rejections.get("imu_orientation", 0) + 1
+                                               if result == "rejected" else 0)
 
     def _noise(self, src: SourceConfig, model: Any, cov: F | None, kind: str) -> F:
         if kind == "pose":
@@ -342,7 +388,9 @@ class FusionEkf:
             self.ctx.count(f"{port}_wrong_type")
             return None
         model = self.models[port]
-        v = self.T_imu_sensor[port][:3, :3] @ np.asarray(rec.linear_m_s, dtype=float)
+        eng = self.engine
+        w = np.zeros(3) if eng is None or eng.u is None else eng.u.gyro_rad_s - eng.flt.x["bg"]
+        v = velocity_at_imu(self.T_imu_sensor[port], np.asarray(rec.linear_m_s, dtype=float), w)
         return rec.t_ns, Measurement(port, model, v[model.axes], self._noise(src, model, rec.covariance, "velocity"),
                                      gate)
 
@@ -353,19 +401,24 @@ class FusionEkf:
         T = self.T_imu_sensor[port]
         vm = self._vmaps.get(rec.frame_id)
         if vm is None:
-            if len(self._vmaps) >= self.c.max_visual_maps:
-                self.ctx.count("visual_maps_exhausted")
-                self._warn_once("vmaps", "more visual maps than max_visual_maps=%d; poses of %r ignored",
-                                self.c.max_visual_maps, rec.frame_id)
-                return None
             known = self._session_in.tie(rec.frame_id) if self._session_in is not None else None
             s0: float | None = None
             if known is None and self.c.init.scale_baseline_m is not None:
                 s0 = self._baseline_scale(rec.frame_id, T, z[0])
                 if s0 is None:
                     return None
+            block = f"vmap{len(self._vmaps)}"
+            if len(self._vmaps) >= self.c.max_visual_maps:
+                # the map seen longest ago gives its block to the new one (it is no longer tied)
+                old = min(self._vmaps, key=lambda k: self._vmaps[k].last_t_ns)
+                self.ctx.count("visual_maps_recycled")
+                self._warn_once("vmaps", "more visual maps than max_visual_maps=%d: the block of the map seen "
+                                "longest ago is reused (first: %r for %r)", self.c.max_visual_maps, old,
+                                rec.frame_id)
+                block = self._vmaps.pop(old).block
             origin = np.zeros(3) if known is not None else z[0].copy()
-            vm = self._vmaps[rec.frame_id] = _VisualMap(f"vmap{len(self._vmaps)}", origin, deque())
+            vm = self._vmaps[rec.frame_id] = _VisualMap(block, origin, deque(), anchor_t_ns=rec.t_ns,
+                                                        last_t_ns=rec.t_ns)
             self.ctx.count("visual_maps")
             model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
             if known is not None:
@@ -382,12 +435,43 @@ class FusionEkf:
             m.init_only = True
             return rec.t_ns, m
         vm.n += 1
+        vm.last_t_ns = rec.t_ns
         if vm.n % 10 == 0:
             vm.keyframes.append(z[0].copy())
         z_rel = (z[0] - vm.origin, z[1])
-        self._visual_still(vm, rec.t_ns, z_rel[0], src)
+        self._visual_still(vm, rec.t_ns, z[0], src)
         model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
-        return rec.t_ns, Measurement(port, model, z_rel, self._noise(src, model, rec.covariance, "pose"), gate)
+        R = self._noise(src, model, rec.covariance, "pose")
+        if src.metric_noise:  # metres -> visual units at the current scale
+            s = float(self.engine.flt.x["scale"][0]) if self.engine is not None else 1.0
+            n_p = len(model.pos_axes)
+            R[:n_p, :] *= s
+            R[:, :n_p] *= s
+        m = Measurement(port, model, z_rel, R, gate)
+        rejected = self._rejections.get(port, 0)
+        due = src.reanchor_s is not None and rec.t_ns - vm.anchor_t_ns >= src.reanchor_s * 1e9
+        lost_scale = src.reanchor_after_rejections is not None and rejected >= src.reanchor_after_rejections
+        if not (due or lost_scale):
+            return rec.t_ns, m
+        # fuse this pose against the old anchor, then tie the map again at it
+        assert self.engine is not None
+        if not lost_scale:
+            result = self.engine.measure(rec.t_ns, m)
+            self.ctx.count(f"{port}_{result}")
+            self._rejections[port] = rejected + 1 if result == "rejected" else 0
+        else:
+            self._rejections[port] = 0
+            self.ctx.count(f"{port}_scale_resets")
+            self.ctx.log.info("visual map %r: %d poses in a row gated out at t_ns=%d: tied again, scale found anew",
+                              rec.frame_id, rejected, rec.t_ns)
+        vm.origin = z[0].copy()
+        vm.anchor_t_ns = rec.t_ns
+        anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
+        anchor.on_apply = self._map_initializer(vm.block, T, src, scale_std_frac=(
+            src.reanchor_scale_std_frac if lost_scale else None))
+        self.engine.measure(rec.t_ns, anchor)
+        self.ctx.count(f"{port}_anchors")
+        return None
 
     def _visual_still(self, vm: _VisualMap, t_ns: int, z_p: F, src: SourceConfig) -> None:
         """Zero-velocity update when the tracker's velocity, fitted over a window, is below 3 sigma of
@@ -434,9 +518,11 @@ class FusionEkf:
         self.ctx.log.info("visual map %r: first scale %.4f from a %.2f m baseline", frame_id, dz / dp, dp)
         return dz / dp
 
-    def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None) -> Any:
+    def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None,
+                         scale_std_frac: float | None = None) -> Any:
         """Tie a new visual map's frame to the world through the current estimate (at scale ``s0`` when
-        a baseline gave one)."""
+        a baseline gave one; with ``scale_std_frac`` the current scale gets that relative sigma, its
+        correlations dropped)."""
         l, R_is = T[:3, 3], T[:3, :3]
         i_s = self.layout.slice("scale")
         s_std = self.c.init.scale_baseline_std_frac * (s0 or 1.0)
@@ -453,13 +539,18 @@ class FusionEkf:
 
         def apply(flt: Filter, z: tuple[F, F]) -> None:
             x, P = flt.x, flt.P
-            if s0 is not None:
+            if s0 is not None or scale_std_frac is not None:
                 x = x.copy()
-                x["scale"] = [s0]
+                std = s_std
+                if s0 is not None:
+                    x["scale"] = [s0]
+                else:
+                    assert scale_std_frac is not None
+                    std = scale_std_frac * float(x["scale"][0])
                 P = P.copy()
                 P[i_s, :] = 0.0
                 P[:, i_s] = 0.0
-                P[i_s, i_s] = s_std**2
+                P[i_s, i_s] = std**2
             flt.x, flt.P = initialize_block(x, P, block, value_of, z, Rz, z_boxplus)
 
         return apply
@@ -536,12 +627,17 @@ class FusionEkf:
             status = "predict_only"
         else:
             status = "ok"
-        q_map = Rotation.from_matrix(x["R"]).as_quat()
-        q_odom = Rotation.from_matrix(eng.odom_R).as_quat()
-        self.ctx.emit("odom", PoseEstimate(t_ns, eng.odom_p.copy(), q_odom, self.c.odom_frame, self.c.body_frame,
-                                           cov, status))
-        self.ctx.emit("map", PoseEstimate(t_ns, x["p"].copy(), q_map, self.c.map_frame, self.c.body_frame,
-                                          cov.copy(), status))
+        p_map, R_map, p_odom, R_odom, cov_odom = x["p"].copy(), x["R"], eng.odom_p.copy(), eng.odom_R, cov.copy()
+        if self._out is not None:  # the output frame's pose instead of the IMU's
+            p_map, R_map = self._out.pose(p_map, R_map)
+            p_odom, R_odom = self._out.pose(p_odom, R_odom)
+            cov, cov_odom = self._out.covariance(x["R"], cov), self._out.covariance(eng.odom_R, cov)
+        q_map = Rotation.from_matrix(R_map).as_quat()
+        q_odom = Rotation.from_matrix(R_odom).as_quat()
+        self.ctx.emit("odom", PoseEstimate(t_ns, p_odom, q_odom, self.c.odom_frame, self.c.body_frame,
+                                           cov_odom, status))
+        self.ctx.emit("map", PoseEstimate(t_ns, p_map, q_map, self.c.map_frame, self.c.body_frame,
+                                          cov, status))
         # the body's velocity and rate in the body frame (ROS twist convention), and the world velocity
         # as a VelocitySync for the dead reckoning (a control stream may feed back upstream)
         lay = self.layout
