@@ -104,3 +104,45 @@ def test_inspect_table_and_errors(shared_data, capsys, tmp_path: Path) -> None: 
     assert "bad.bag: cannot open as a ROS bag" in capsys.readouterr().err
     assert main(["inspect", str(tmp_path), "-p", "oops"]) == 2
     assert "--param 'oops': expected KEY=VALUE" in capsys.readouterr().err
+
+
+def _carmen_lines(path: Path) -> tuple[int, int, int, list[float]]:
+    """Scan count, ODOM count (all, and those with a positive, increasing time: the reader documents that
+    it drops the rest), and the scans' ipc timestamps, read from the raw log, not through the reader."""
+    import gzip
+
+    n_scan = n_odom = n_odom_kept = 0
+    last = -1.0
+    scan_t: list[float] = []
+    with gzip.open(path, "rt") as f:
+        for line in f:
+            tok = line.split()
+            if not tok:
+                continue
+            if tok[0] == "FLASER":
+                n_scan += 1
+                scan_t.append(float(tok[int(tok[1]) + 8]))
+            elif tok[0] == "ODOM":
+                n_odom += 1
+                t = float(tok[-3])
+                if t > 0 and t > last:
+                    n_odom_kept, last = n_odom_kept + 1, t
+    return n_scan, n_odom, n_odom_kept, scan_t
+
+
+@pytest.mark.parametrize("name", ["intel", "freiburg-079", "csail"])
+def test_inspect_carmen_logs(shared_data, capsys, name: str) -> None:  # type: ignore[no-untyped-def]
+    path = shared_data("carmen_2d_laser") / f"{name}-corrected.log.gz"
+    info = _inspect(capsys, str(path))
+    assert info["reader"] == "carmen"
+    s = info["streams"]
+    n_scan, n_odom, n_odom_kept, scan_t = _carmen_lines(path)
+    assert (s["laser"]["type"], s["scan_pose"]["type"], s["odom"]["type"]) == ("laser", "pose", "pose")
+    assert s["laser"]["count"] == s["scan_pose"]["count"] == n_scan
+    timed_by_log = len(set(scan_t)) > 2  # CSAIL's times are written too coarsely: timed by index, none dropped
+    assert s["odom"]["count"] == (n_odom_kept if timed_by_log else n_odom)
+    assert s["scan_pose"]["truth"] and s["odom"]["truth"] and not s["laser"]["truth"]
+    if timed_by_log:
+        assert s["laser"]["t0_ns"] == round(scan_t[0] * 1e9)
+        # a few Intel scans step backwards and are nudged 1 us after the one before
+        assert s["laser"]["t1_ns"] == pytest.approx(max(scan_t) * 1e9, abs=1e4)
