@@ -52,20 +52,6 @@ class SourceConfig(StrictModel):
                                             "then more likely wrong); counted as <port>_gate_overrides")
     timeout_s: float = Field(1.0, gt=0, description="No data for this long, s: warn, count and predict only "
                                                     "until it returns")
-    metric_noise: bool = Field(False, description="visual_pose: position_std_m is in metres and is turned into "
-                                                  "visual units by the current scale estimate (a map whose scale "
-                                                  "shrinks gets a proportionally smaller noise); False: visual "
-                                                  "units")
-    reanchor_s: float | None = Field(None, gt=0, description="visual_pose: tie the map frame to the world again "
-                                     "through the current estimate every this many seconds, s, so that poses are "
-                                     "fused relative to the latest anchor (a monocular map's scale drifts; like "
-                                     "keyframe-to-keyframe motions); None: tie once at the map's first pose")
-    reanchor_after_rejections: int | None = Field(None, ge=1, description="visual_pose: after this many gated-out "
-                                                  "poses in a row, tie the map again and let its scale be found "
-                                                  "anew (sigma reanchor_scale_std_frac); counted as "
-                                                  "<port>_scale_resets; None: never")
-    reanchor_scale_std_frac: float = Field(0.5, gt=0, description="visual_pose: scale sigma after such a "
-                                           "reset, as a fraction of the scale")
 
     @model_validator(mode="after")
     def _dims_fit(self) -> SourceConfig:

@@ -76,8 +76,6 @@ class _VisualMap:
     window: deque[tuple[int, F]]
     keyframes: list[F] = field(default_factory=list)  #: raw tracker positions, every 10th pose
     n: int = 0
-    anchor_t_ns: int = 0  #: when the map frame was last tied to the world (``reanchor_s``)
-    last_t_ns: int = 0  #: the map's latest pose
 
 
 class FusionEkf:
@@ -401,24 +399,19 @@ class FusionEkf:
         T = self.T_imu_sensor[port]
         vm = self._vmaps.get(rec.frame_id)
         if vm is None:
+            if len(self._vmaps) >= self.c.max_visual_maps:
+                self.ctx.count("visual_maps_exhausted")
+                self._warn_once("vmaps", "more visual maps than max_visual_maps=%d; poses of %r ignored",
+                                self.c.max_visual_maps, rec.frame_id)
+                return None
             known = self._session_in.tie(rec.frame_id) if self._session_in is not None else None
             s0: float | None = None
             if known is None and self.c.init.scale_baseline_m is not None:
                 s0 = self._baseline_scale(rec.frame_id, T, z[0])
                 if s0 is None:
                     return None
-            block = f"vmap{len(self._vmaps)}"
-            if len(self._vmaps) >= self.c.max_visual_maps:
-                # the map seen longest ago gives its block to the new one (it is no longer tied)
-                old = min(self._vmaps, key=lambda k: self._vmaps[k].last_t_ns)
-                self.ctx.count("visual_maps_recycled")
-                self._warn_once("vmaps", "more visual maps than max_visual_maps=%d: the block of the map seen "
-                                "longest ago is reused (first: %r for %r)", self.c.max_visual_maps, old,
-                                rec.frame_id)
-                block = self._vmaps.pop(old).block
             origin = np.zeros(3) if known is not None else z[0].copy()
-            vm = self._vmaps[rec.frame_id] = _VisualMap(block, origin, deque(), anchor_t_ns=rec.t_ns,
-                                                        last_t_ns=rec.t_ns)
+            vm = self._vmaps[rec.frame_id] = _VisualMap(f"vmap{len(self._vmaps)}", origin, deque())
             self.ctx.count("visual_maps")
             model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
             if known is not None:
@@ -435,43 +428,12 @@ class FusionEkf:
             m.init_only = True
             return rec.t_ns, m
         vm.n += 1
-        vm.last_t_ns = rec.t_ns
         if vm.n % 10 == 0:
             vm.keyframes.append(z[0].copy())
         z_rel = (z[0] - vm.origin, z[1])
-        self._visual_still(vm, rec.t_ns, z[0], src)
+        self._visual_still(vm, rec.t_ns, z_rel[0], src)
         model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
-        R = self._noise(src, model, rec.covariance, "pose")
-        if src.metric_noise:  # metres -> visual units at the current scale
-            s = float(self.engine.flt.x["scale"][0]) if self.engine is not None else 1.0
-            n_p = len(model.pos_axes)
-            R[:n_p, :] *= s
-            R[:, :n_p] *= s
-        m = Measurement(port, model, z_rel, R, gate)
-        rejected = self._rejections.get(port, 0)
-        due = src.reanchor_s is not None and rec.t_ns - vm.anchor_t_ns >= src.reanchor_s * 1e9
-        lost_scale = src.reanchor_after_rejections is not None and rejected >= src.reanchor_after_rejections
-        if not (due or lost_scale):
-            return rec.t_ns, m
-        # fuse this pose against the old anchor, then tie the map again at it
-        assert self.engine is not None
-        if not lost_scale:
-            result = self.engine.measure(rec.t_ns, m)
-            self.ctx.count(f"{port}_{result}")
-            self._rejections[port] = rejected + 1 if result == "rejected" else 0
-        else:
-            self._rejections[port] = 0
-            self.ctx.count(f"{port}_scale_resets")
-            self.ctx.log.info("visual map %r: %d poses in a row gated out at t_ns=%d: tied again, scale found anew",
-                              rec.frame_id, rejected, rec.t_ns)
-        vm.origin = z[0].copy()
-        vm.anchor_t_ns = rec.t_ns
-        anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
-        anchor.on_apply = self._map_initializer(vm.block, T, src, scale_std_frac=(
-            src.reanchor_scale_std_frac if lost_scale else None))
-        self.engine.measure(rec.t_ns, anchor)
-        self.ctx.count(f"{port}_anchors")
-        return None
+        return rec.t_ns, Measurement(port, model, z_rel, self._noise(src, model, rec.covariance, "pose"), gate)
 
     def _visual_still(self, vm: _VisualMap, t_ns: int, z_p: F, src: SourceConfig) -> None:
         """Zero-velocity update when the tracker's velocity, fitted over a window, is below 3 sigma of
@@ -518,11 +480,9 @@ class FusionEkf:
         self.ctx.log.info("visual map %r: first scale %.4f from a %.2f m baseline", frame_id, dz / dp, dp)
         return dz / dp
 
-    def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None,
-                         scale_std_frac: float | None = None) -> Any:
+    def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None) -> Any:
         """Tie a new visual map's frame to the world through the current estimate (at scale ``s0`` when
-        a baseline gave one; with ``scale_std_frac`` the current scale gets that relative sigma, its
-        correlations dropped)."""
+        a baseline gave one)."""
         l, R_is = T[:3, 3], T[:3, :3]
         i_s = self.layout.slice("scale")
         s_std = self.c.init.scale_baseline_std_frac * (s0 or 1.0)
@@ -539,18 +499,13 @@ class FusionEkf:
 
         def apply(flt: Filter, z: tuple[F, F]) -> None:
             x, P = flt.x, flt.P
-            if s0 is not None or scale_std_frac is not None:
+            if s0 is not None:
                 x = x.copy()
-                std = s_std
-                if s0 is not None:
-                    x["scale"] = [s0]
-                else:
-                    assert scale_std_frac is not None
-                    std = scale_std_frac * float(x["scale"][0])
+                x["scale"] = [s0]
                 P = P.copy()
                 P[i_s, :] = 0.0
                 P[:, i_s] = 0.0
-                P[i_s, i_s] = std**2
+                P[i_s, i_s] = s_std**2
             flt.x, flt.P = initialize_block(x, P, block, value_of, z, Rz, z_boxplus)
 
         return apply
