@@ -13,7 +13,8 @@ tangent dimensions), driven by IMU samples of a simulated helmet walk:
 * ours, node: ``FusionEkf.process`` per record (IMU at 200 Hz, a visual pose every 10 samples), as
   records per second.
 
-Each figure is the best of 3 repetitions; ratios are against the baseline.
+Each figure is the best of 5 repetitions in process CPU time (``time.process_time``: on a shared
+machine wall time also counts the other processes); ratios are against the baseline.
 """
 
 from __future__ import annotations
@@ -47,12 +48,12 @@ N = 2000
 DT = 0.005
 
 
-def best_of(fn: Callable[[], object], n: int = 3) -> float:
+def best_of(fn: Callable[[], object], n: int = 5) -> float:
     best = float("inf")
     for _ in range(n):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
 
 

@@ -162,6 +162,9 @@ class StateLayout:
             self._slices[b.name] = slice(i, i + b.size)
             i += b.size
         self.size = i
+        #: (name, kind, start, stop) per block, for the hot loops of ⊞ and ⊟
+        self.spans: tuple[tuple[str, BlockKind, int, int], ...] = tuple(
+            (b.name, b.kind, self._slices[b.name].start, self._slices[b.name].stop) for b in self.blocks)
 
     def __contains__(self, name: object) -> bool:
         return name in self._by_name
@@ -222,10 +225,17 @@ class State:
             raise ValueError(f"tangent step has shape {d.shape}, expected ({self.layout.size},)")
         out = State.__new__(State)
         out.layout = self.layout
-        out.values = {}
-        for b in self.layout:
-            sl = self.layout.slice(b.name)
-            out.values[b.name] = b.boxplus(self.values[b.name], d[sl])
+        vals = self.values
+        new: dict[str, Any] = {}
+        for name, kind, i, j in self.layout.spans:
+            x = vals[name]
+            if kind == "vector":
+                new[name] = x + d[i:j]
+            elif kind == "so3":
+                new[name] = x @ exp_so3_fast(d[i:j])
+            else:
+                new[name] = (x[0] + d[i:i + 3], x[1] @ exp_so3_fast(d[i + 3:j]))
+        out.values = new
         return out
 
     def residual(self, other: State) -> F:

@@ -53,18 +53,29 @@ class ErrorStateEKF:
         return self.x.layout
 
     def predict(self, model: ProcessModel, u: Any, dt: float) -> None:
-        Fm = model.jacobian(self.x, u, dt)
-        if Fm is None:
-            Fm = numeric_process_jacobian(model, self.x, u, dt)
         Q = model.noise(self.x, u, dt)
-        self.x = model.propagate(self.x, u, dt)
-        self.P = Fm @ self.P @ Fm.T + Q  # P⁻ = F P Fᵀ + Q
+        both = getattr(model, "propagate_with_jacobian", None)
+        if both is not None:  # one evaluation of the shared terms (the IMU model)
+            x_new, Fm = both(self.x, u, dt)
+        else:
+            Fm = model.jacobian(self.x, u, dt)
+            if Fm is None:
+                Fm = numeric_process_jacobian(model, self.x, u, dt)
+            x_new = model.propagate(self.x, u, dt)
+        self.x = x_new
+        P = Fm @ self.P @ Fm.T  # P⁻ = F P Fᵀ + Q
+        P += Q
+        self.P = P
 
     def update(self, model: MeasurementModel, z: Any, R: F, gate: float | None = None) -> UpdateResult:
         """One update; with ``iterations > 1`` an iterated EKF (Gauss-Newton on the same prior):
-        ``y_i = z ⊟ h(x_i) + H_i (x_i ⊟ x⁻)``, ``x_i+1 = x⁻ ⊞ K_i y_i``."""
+        ``y_i = z ⊟ h(x_i) + H_i (x_i ⊟ x⁻)``, ``x_i+1 = x⁻ ⊞ K_i y_i``.
+
+        The Joseph form is evaluated expanded, ``P - K (P Hᵀ)ᵀ - (P Hᵀ) Kᵀ + K S Kᵀ`` (the same
+        matrix for any gain, with rank-m products instead of n x n ones)."""
         x_prior = self.x
         xi = x_prior
+        P = self.P
         d2 = 0.0
         y0 = np.zeros(model.dim)
         for it in range(max(1, self.iterations)):
@@ -76,11 +87,11 @@ class ErrorStateEKF:
                 y0 = y
             else:
                 y = y + H @ xi.residual(x_prior)
-            PHt = self.P @ H.T
+            PHt = P @ H.T
             S = H @ PHt + R  # S = H P Hᵀ + R
             S = 0.5 * (S + S.T)
             try:
-                Si = np.linalg.inv(S)
+                Si = _inv_small(S)
             except np.linalg.LinAlgError:
                 return UpdateResult(False, float("inf"), y0)
             if it == 0:
@@ -91,7 +102,29 @@ class ErrorStateEKF:
                     return UpdateResult(False, d2, y)
             K = PHt @ Si  # K = P Hᵀ S⁻¹
             xi = x_prior.boxplus(K @ y)
-        IKH = self._I - K @ H
-        self.P = IKH @ self.P @ IKH.T + K @ R @ K.T  # Joseph form
+        KPHt = K @ PHt.T
+        P = P - KPHt
+        P -= KPHt.T
+        P += (K @ S) @ K.T  # = (I - K H) P (I - K H)ᵀ + K R Kᵀ
+        self.P = P
         self.x = xi
         return UpdateResult(True, d2, y0)
+
+
+def _inv_small(S: F) -> F:
+    """``S⁻¹``; 1x1 and 3x3 in closed form (the adjugate: no LAPACK call for the common sizes)."""
+    m = S.shape[0]
+    if m == 1:
+        d = float(S[0, 0])
+        if d == 0.0 or not np.isfinite(d):
+            raise np.linalg.LinAlgError("singular innovation covariance")
+        return np.array([[1.0 / d]])
+    if m != 3:
+        return np.asarray(np.linalg.inv(S))
+    a, b, c, d, e, f, g, h, i = S.ravel().tolist()
+    A, B, C = e * i - f * h, c * h - b * i, b * f - c * e
+    det = a * A + d * B + g * C
+    if det == 0.0 or not np.isfinite(det):
+        raise np.linalg.LinAlgError("singular innovation covariance")
+    return np.array([[A, B, C], [f * g - d * i, a * i - c * g, c * d - a * f],
+                     [d * h - e * g, b * g - a * h, a * e - b * d]]) / det

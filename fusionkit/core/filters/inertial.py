@@ -47,11 +47,37 @@ def right_jacobian_so3(w: F) -> F:
     theta2 = float(w @ w)
     K = skew(w)
     if theta2 < 1e-12:
-        return np.eye(3) - 0.5 * K + (K @ K) / 6.0
+        return _EYE3 - 0.5 * K + (K @ K) / 6.0
     theta = np.sqrt(theta2)
-    return (np.eye(3) - ((1.0 - np.cos(theta)) / theta2) * K
+    return (_EYE3 - ((1.0 - np.cos(theta)) / theta2) * K
             + ((theta - np.sin(theta)) / (theta2 * theta)) * (K @ K))
 
+
+
+def _sinc(t2: float) -> float:
+    """``sin(t)/t`` for ``t² = t2`` (series near 0)."""
+    if t2 < 1e-8:
+        return 1.0 - t2 / 6.0
+    t = np.sqrt(t2)
+    return float(np.sin(t) / t)
+
+
+def _cosc(t2: float) -> float:
+    """``(1 - cos t)/t²`` for ``t² = t2`` (series near 0)."""
+    if t2 < 1e-8:
+        return 0.5 - t2 / 24.0
+    return float((1.0 - np.cos(np.sqrt(t2))) / t2)
+
+
+def _right_jacobian(K: F, K2: F, w2: float, c: float) -> F:
+    """``J_r(c w)`` given ``K = [w]×``, ``K2 = K K`` and ``w2 = |w|²`` (shares them across calls)."""
+    t2 = w2 * c * c
+    if t2 < 1e-8:
+        a, b = 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    else:
+        t = np.sqrt(t2)
+        a, b = float((1.0 - np.cos(t)) / t2), float((t - np.sin(t)) / (t2 * t))
+    return _EYE3 - (a * c) * K + (b * c * c) * K2
 
 @dataclass(frozen=True)
 class ImuInput:
@@ -99,43 +125,56 @@ class ImuProcessModel:
         self._q = np.zeros((n, n))
 
     def propagate(self, x: State, u: ImuInput, dt: float) -> State:
+        return self._step(x, u, dt, False)[0]
+
+    def jacobian(self, x: State, u: ImuInput, dt: float) -> F:
+        Fm = self._step(x, u, dt, True)[1]
+        assert Fm is not None
+        return Fm
+
+    def propagate_with_jacobian(self, x: State, u: ImuInput, dt: float) -> tuple[State, F]:
+        """``(f(x, u, dt), F)`` from one evaluation of the shared terms (the EKF's hot path)."""
+        out, Fm = self._step(x, u, dt, True)
+        assert Fm is not None
+        return out, Fm
+
+    def _step(self, x: State, u: ImuInput, dt: float, with_jacobian: bool) -> tuple[State, F | None]:
         vals = x.values
         w = u.gyro_rad_s - vals["bg"]
         f = u.accel_m_s2 - vals["ba"]
         R = vals["R"]
-        E = exp_so3_fast(0.5 * dt * w)
+        # one skew matrix serves Exp(ω dt/2), Exp(ω dt) and both right Jacobians (Rodrigues' coefficients)
+        K = skew(w)
+        K2 = K @ K
+        th2 = float(w @ w)
+        h = 0.5 * dt
+        E = _EYE3 + _sinc(th2 * h * h) * h * K + _cosc(th2 * h * h) * (h * h) * K2  # Exp(ω dt/2)
         R_half = R @ E  # the attitude at mid-interval rotates the specific force
         a = R_half @ f + self.g
         out = State.__new__(State)  # shallow: block values are never changed in place
         out.layout = x.layout
         out.values = dict(vals)
         out.values["R"] = R_half @ E  # Exp(ω dt) = Exp(ω dt/2)²
-        out.values["p"] = vals["p"] + vals["v"] * dt + 0.5 * dt * dt * a
+        out.values["p"] = vals["p"] + vals["v"] * dt + (0.5 * dt * dt) * a
         out.values["v"] = vals["v"] + a * dt
-        return out
-
-    def jacobian(self, x: State, u: ImuInput, dt: float) -> F:
-        vals = x.values
-        w = u.gyro_rad_s - vals["bg"]
-        f = u.accel_m_s2 - vals["ba"]
-        R = vals["R"]
-        E = exp_so3_fast(0.5 * dt * w)
-        R_half = R @ E
+        if not with_jacobian:
+            return out, None
         Fm = self._I.copy()
         ip, iv, ith, iba, ibg = self._ip, self._iv, self._ith, self._iba, self._ibg
         Rf = R_half @ skew(f)
-        da_dth = -Rf @ E.T  # ∂a/∂δθ
-        da_dbg = Rf @ right_jacobian_so3(0.5 * dt * w) * (0.5 * dt)  # ∂a/∂δb_g
+        da_dth = -R @ skew(E @ f)  # ∂a/∂δθ = -R½ [f]× Eᵀ = -R [E f]×
+        da_dbg = Rf @ _right_jacobian(K, K2, th2, h) * h  # ∂a/∂δb_g
+        d2 = 0.5 * dt * dt
         Fm[ip:ip + 3, iv:iv + 3] = _EYE3 * dt
-        Fm[ip:ip + 3, ith:ith + 3] = 0.5 * dt * dt * da_dth
-        Fm[ip:ip + 3, iba:iba + 3] = -0.5 * dt * dt * R_half
-        Fm[ip:ip + 3, ibg:ibg + 3] = 0.5 * dt * dt * da_dbg
+        Fm[ip:ip + 3, ith:ith + 3] = d2 * da_dth
+        Fm[ip:ip + 3, iba:iba + 3] = -d2 * R_half
+        Fm[ip:ip + 3, ibg:ibg + 3] = d2 * da_dbg
         Fm[iv:iv + 3, ith:ith + 3] = dt * da_dth
         Fm[iv:iv + 3, iba:iba + 3] = -dt * R_half
         Fm[iv:iv + 3, ibg:ibg + 3] = dt * da_dbg
         Fm[ith:ith + 3, ith:ith + 3] = (E @ E).T
-        Fm[ith:ith + 3, ibg:ibg + 3] = -dt * right_jacobian_so3(w * dt)
-        return Fm
+        Fm[ith:ith + 3, ibg:ibg + 3] = -dt * _right_jacobian(K, K2, th2, dt)
+        return out, Fm
 
     def noise(self, x: State, u: ImuInput, dt: float) -> F:
         if dt != self._q_dt:

@@ -33,6 +33,8 @@ F = NDArray[np.float64]
 POSE_DIMS: tuple[str, ...] = ("x", "y", "z", "roll", "pitch", "yaw")
 VELOCITY_DIMS: tuple[str, ...] = ("vx", "vy", "vz")
 
+_EYE3 = np.eye(3)
+
 
 def _wrap(a: F) -> F:
     return (a + np.pi) % (2.0 * np.pi) - np.pi
@@ -49,18 +51,25 @@ class PositionMeasurement:
         self._ip = layout.slice("p").start
         self._ith = layout.slice("R").start
         self._n = layout.size
+        self._all = self.dim == 3 and bool(np.all(self.axes == np.arange(3)))
+        self._H0 = np.zeros((3, self._n))
+        self._H0[:, self._ip:self._ip + 3] = np.eye(3)
+        self._skew_l = skew(self.l)
+        self._lever = bool(np.any(self.l != 0.0))
 
     def predict(self, x: State) -> F:
-        return np.asarray((x.values["p"] + x.values["R"] @ self.l)[self.axes])
+        v = x.values
+        p = v["p"] + v["R"] @ self.l if self._lever else v["p"]
+        return np.asarray(p if self._all else p[self.axes])
 
     def residual(self, z: F, z_hat: F) -> F:
         return np.asarray(z, dtype=float) - z_hat
 
     def jacobian(self, x: State) -> F:
-        H = np.zeros((3, self._n))
-        H[:, self._ip:self._ip + 3] = np.eye(3)
-        H[:, self._ith:self._ith + 3] = -x.values["R"] @ skew(self.l)
-        return H[self.axes]
+        H = self._H0.copy()
+        if self._lever:
+            H[:, self._ith:self._ith + 3] = -x.values["R"] @ self._skew_l
+        return H if self._all else H[self.axes]
 
 
 class VelocityMeasurement:
@@ -131,6 +140,7 @@ class PoseMeasurement:
         self._ip = layout.slice("p").start
         self._ith = layout.slice("R").start
         self._im = layout.slice(map_block).start if map_block is not None else None
+        self._rows_all = self.dim == 6 and self.full_rotation and list(self.pos_axes) == [0, 1, 2]
 
     def _sensor(self, x: State) -> tuple[F, F]:
         vals = x.values
@@ -146,6 +156,8 @@ class PoseMeasurement:
     def residual(self, z: Any, z_hat: Any) -> F:
         p, R = z
         p_hat, R_hat = z_hat
+        if self._rows_all:
+            return np.concatenate([np.asarray(p, dtype=float) - p_hat, log_so3_fast(R_hat.T @ R)])
         parts = [np.asarray(p, dtype=float)[self.pos_axes] - p_hat[self.pos_axes]]
         if self.full_rotation:
             parts.append(log_so3_fast(R_hat.T @ R))
@@ -155,20 +167,26 @@ class PoseMeasurement:
             parts.append(_wrap(e - e_hat)[self.euler_axes])
         return np.concatenate(parts)
 
-    def _full_jacobian(self, x: State) -> F:
-        """All six rows: position ``∂ẑ_p``, then rotation."""
+    def _rows(self, H: F) -> F:
+        """The fused rows of a full 6-row Jacobian."""
+        if self._rows_all:
+            return H
+        return H[list(self.pos_axes) + ([3, 4, 5] if self.full_rotation else [])]
+
+    def _full_jacobian(self, x: State, q: F | None = None) -> F:
+        """All six rows: position ``∂ẑ_p``, then rotation (``q``: ``ẑ_p`` if already computed)."""
         vals = x.values
         R = vals["R"]
         H = np.zeros((6, self._n))
         ip, ith = self._ip, self._ith
         H[3:6, ith:ith + 3] = self.R_is.T
         if self.map_block is None:
-            H[0:3, ip:ip + 3] = np.eye(3)
+            H[0:3, ip:ip + 3] = _EYE3
             H[0:3, ith:ith + 3] = -R @ skew(self.l)
             return H
         p_wv, R_wv = vals[self.map_block]
-        p_c = vals["p"] + R @ self.l
-        q = R_wv.T @ (p_c - p_wv)
+        if q is None:
+            q = R_wv.T @ (vals["p"] + R @ self.l - p_wv)
         R_z = R_wv.T @ R @ self.R_is
         im = self._im
         assert im is not None
@@ -182,8 +200,7 @@ class PoseMeasurement:
     def jacobian(self, x: State) -> F | None:
         if len(self.euler_axes) and not self.full_rotation:
             return None  # Euler subsets: central differences
-        rows = list(self.pos_axes) + ([3, 4, 5] if self.full_rotation else [])
-        return self._full_jacobian(x)[rows]
+        return self._rows(self._full_jacobian(x))
 
 
 class VisualPoseMeasurement(PoseMeasurement):
@@ -210,8 +227,7 @@ class VisualPoseMeasurement(PoseMeasurement):
             return None
         s = float(x.values["scale"][0])
         q, _ = super().predict(x)
-        H = self._full_jacobian(x)
+        H = self._full_jacobian(x, q)
         H[0:3] *= s
         H[0:3, self._is] = q
-        rows = list(self.pos_axes) + ([3, 4, 5] if self.full_rotation else [])
-        return H[rows]
+        return self._rows(H)
