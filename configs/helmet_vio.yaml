@@ -16,7 +16,7 @@ frames: []                             # base_link -> imu0 and base_link -> cam0
 nodes:
   tracker:
     plugin: orb_tracker                # monocular ORB SLAM front end, poses in its own map (no scale)
-    inputs: {camera: cam0}             # input port -> stream
+    inputs: {camera: cam0, control: tracker_prior}  # frames, and the fusion's prediction of the camera (feedback)
     outputs: {pose: orb_pose}          # T_map_cam0 with a status (ok / initializing / lost)
     params:
       camera:
@@ -25,12 +25,13 @@ nodes:
         distortion: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]  # k1 k2 p1 p2
       n_features: 1000                 # ORB keypoints per frame
       mapping: inline                  # local mapping in the same thread (repeatable runs)
-      world_frame: map                 # frame_id of the tracker's poses
+      world_frame: map                 # frame_id of the tracker's poses (map_1, map_2, ... after map resets)
+      control_prior: true              # the fusion's camera pose in this map seeds the motion model (turns)
       camera_frame: cam0               # the reported pose is of cam0
   fusion:
     plugin: fusion_ekf                 # `fusionkit schema fusion_ekf` lists every parameter
     inputs: {imu: imu, pose_orb: orb_pose}  # the IMU, and the tracker on a pose* port
-    outputs: {map: fused_map, odom: fused_odom}  # REP-105: map takes every update, odom never jumps
+    outputs: {map: fused_map, odom: fused_odom, tracker_prior: tracker_prior}  # REP-105 map / odom; feedback
     params:
       filter: ekf                      # error-state EKF (Joseph update)
       accel_noise_density: 2.0e-3      # m/s^2/sqrt(Hz), the simulated IMU's
@@ -38,7 +39,8 @@ nodes:
       accel_random_walk: 3.0e-3        # m/s^3/sqrt(Hz)
       gyro_random_walk: 1.9393e-5      # rad/s^2/sqrt(Hz)
       scale_random_walk: 1.0e-3        # a monocular map's scale drifts: (visual units per metre)/sqrt(s)
-      max_visual_maps: 2               # the tracker's first map and one more
+      max_visual_maps: 3               # the tracker's first map and two more (then the oldest block is reused)
+      tracker_prior_every: 1           # send the tracker its camera pose predicted in its map every IMU sample
       imu_frame: imu0                  # the IMU frame of the rig
       output_decimation: 10            # 20 Hz output
       init:
@@ -46,6 +48,8 @@ nodes:
         static_samples: 200            # 1 s: tilt from gravity, gyro bias from the mean rate
         scale: 1.0                     # initial scale guess, visual units per metre
         scale_std: 2.0                 # its sigma (a monocular map's unit is arbitrary)
+        scale_baseline_m: 0.5          # a map starts while walking: first scale from 0.5 m of inertial motion
+        scale_baseline_std_frac: 0.1   # sigma of that first scale, fraction
         accel_bias_std_m_s2: 0.1       # initial accelerometer-bias sigma, m/s^2 (turn-on bias 0.05)
         gyro_bias_std_rad_s: 0.005     # initial gyro-bias sigma, rad/s (turn-on bias 0.005)
       sources:
@@ -53,11 +57,16 @@ nodes:
           model: visual_pose           # tracker pose in its own map, through the scale and map states
           measures: [x, y, z, roll, pitch, yaw]  # fused dimensions, by name
           sensor_frame: cam0           # the poses are of cam0: T_imu0_cam0 from the recording
-          position_std_m: 0.01         # visual units
+          position_std_m: 0.01         # metres (metric_noise), one sigma
+          metric_noise: true           # ... turned into map units by the current scale estimate
           rotation_std_rad: 0.01       # rad
           skip_status: [lost, initializing]  # repeated poses while lost are not fused
           gate_probability: 0.999      # Mahalanobis gate
           timeout_s: 0.5               # predict only after 0.5 s without a tracked pose
+          reanchor_rotation_rad: 0.15  # tie the map again after 0.15 rad of camera turn (its scale changes in turns)
+          scale_turn_std: 0.05         # relative scale random walk per sqrt(rad) of camera turn
+          reanchor_after_rejections: 5 # 5 gated-out poses in a row: tie again, scale found anew (a scale collapse)
+          reanchor_scale_std_frac: 0.5 # scale sigma after that, fraction
 output:
   trajectory: fused_map                # written to DIR/trajectory.tum as produced
 scheduler:

@@ -24,6 +24,7 @@ __all__ = [
     "LaserScan",
     "MagneticFieldSample",
     "PoseEstimate",
+    "PosePrior",
     "Record",
     "ResetCommand",
     "StepEvent",
@@ -193,6 +194,18 @@ class VelocitySync(ControlMessage):
     velocity_m_s: FloatArray = field(default_factory=lambda: np.zeros(3))
     covariance_m2_s2: FloatArray | None = None
     frame_id: str = "world"
+
+
+@dataclass(frozen=True, slots=True)
+class PosePrior(ControlMessage):
+    """The receiver's own pose as another node predicts it, for its motion model: ``child_frame_id`` in
+    ``frame_id`` (e.g. the fusion graph's estimate of a tracker's camera in the tracker's map, in that
+    map's units; a receiver ignores priors in a frame it does not know)."""
+
+    p_m: FloatArray = field(default_factory=lambda: np.zeros(3))
+    quat_xyzw: FloatArray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    frame_id: str = "map"
+    child_frame_id: str = "cam0"
 
 
 #: Stream type names used in pipeline YAML, mapped to the record class a stream carries.

@@ -52,6 +52,32 @@ class SourceConfig(StrictModel):
                                             "then more likely wrong); counted as <port>_gate_overrides")
     timeout_s: float = Field(1.0, gt=0, description="No data for this long, s: warn, count and predict only "
                                                     "until it returns")
+    metric_noise: bool = Field(False, description="visual_pose: position_std_m is in metres and is turned into "
+                                                  "visual units by the current scale estimate (a map whose scale "
+                                                  "shrinks gets a proportionally smaller noise); False: visual "
+                                                  "units")
+    reanchor_s: float | None = Field(None, gt=0, description="visual_pose: tie the map frame to the world again "
+                                     "through the current estimate every this many seconds, s, so that poses are "
+                                     "fused relative to the latest anchor (a monocular map's scale drifts; like "
+                                     "keyframe-to-keyframe motions); None: tie once at the map's first pose")
+    reanchor_rotation_rad: float | None = Field(None, gt=0, description="visual_pose: also tie the map again "
+                                                "when the tracker's camera has turned this much since the last "
+                                                "anchor, rad (a monocular map's scale changes in turns); None: "
+                                                "never")
+    scale_turn_std: float | None = Field(None, gt=0, description="visual_pose: relative scale random walk per "
+                                         "radian of the tracker's own rotation, 1/sqrt(rad) (0.03: about 3 % per "
+                                         "turn of 1 rad), added before each pose is fused; None: none")
+    turn_skip_rad_s: float | None = Field(None, gt=0, description="visual_pose: poses while the tracker's "
+                                          "camera turns faster than this, rad/s, are not fused (counted as "
+                                          "<port>_skipped_turning; a monocular tracker is least accurate there, "
+                                          "the IMU carries the pose) and the map is tied again at the next one; "
+                                          "None: every pose is fused")
+    reanchor_after_rejections: int | None = Field(None, ge=1, description="visual_pose: after this many gated-out "
+                                                  "poses in a row, tie the map again and let its scale be found "
+                                                  "anew (sigma reanchor_scale_std_frac); counted as "
+                                                  "<port>_scale_resets; None: never")
+    reanchor_scale_std_frac: float = Field(0.5, gt=0, description="visual_pose: scale sigma after such a "
+                                           "reset, as a fraction of the scale")
 
     @model_validator(mode="after")
     def _dims_fit(self) -> SourceConfig:
@@ -168,6 +194,10 @@ class FusionConfig(StrictModel):
     max_lag_s: float = Field(0.5, ge=0, description="Measurements up to this much older than the newest IMU "
                                                     "sample are applied at their own time (buffer and replay), s")
     output_decimation: int = Field(10, ge=1, description="Emit odom and map poses every this many IMU samples")
+    tracker_prior_every: int | None = Field(None, ge=1, description="Emit on `tracker_prior` (a control output, "
+                                            "may feed back to the tracker) the tracker camera's predicted pose "
+                                            "in its latest map, in map units (PosePrior), every this many IMU "
+                                            "samples; None: never")
     imu_frame: FrameId = Field("imu", description="Frame of the IMU (the state's body)")
     map_frame: FrameId = Field("map", description="Frame of the map output (takes GPS and absolute poses; "
                                                   "may jump)")

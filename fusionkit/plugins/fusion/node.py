@@ -23,7 +23,7 @@ from fusionkit.core.filters.measurements import (
 from fusionkit.core.mapstore import MapSession, MapTie, load_session, save_session
 from fusionkit.core.node import NodeContext
 from fusionkit.core.state import State, imu_state_layout
-from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, Record, TwistEstimate, VelocitySync
+from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, PosePrior, Record, TwistEstimate, VelocitySync
 from fusionkit.errors import ConfigError, FusionkitError
 from fusionkit.plugins.fusion.aiding import OutputFrame, heading_yaw, start_from_orientation, velocity_at_imu
 from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
@@ -76,6 +76,12 @@ class _VisualMap:
     window: deque[tuple[int, F]]
     keyframes: list[F] = field(default_factory=list)  #: raw tracker positions, every 10th pose
     n: int = 0
+    anchor_t_ns: int = 0  #: when the map frame was last tied to the world (``reanchor_s``)
+    last_t_ns: int = 0  #: the map's latest pose
+    last_R: F | None = None  #: the map's latest camera rotation (R_vmap_cam)
+    turned_rad: float = 0.0  #: the camera's rotation since the last anchor, rad
+    scale_var_rel: float = 0.0  #: relative scale variance to add with the next fused pose (turns)
+    after_turn: bool = False  #: poses were skipped in a fast turn: tie again at the next one
 
 
 class FusionEkf:
@@ -92,7 +98,8 @@ class FusionEkf:
     kind: ClassVar[str] = "estimator"
     Config: ClassVar[type[FusionConfig]] = FusionConfig
     inputs: ClassVar[dict[str, str]] = {"imu": "imu", "pose*": "pose", "gps*": "gps", "twist*": "twist"}
-    outputs: ClassVar[dict[str, str]] = {"odom": "pose", "map": "pose", "twist": "twist", "control": "control"}
+    outputs: ClassVar[dict[str, str]] = {"odom": "pose", "map": "pose", "twist": "twist", "control": "control",
+                                         "tracker_prior": "control"}
 
     def __init__(self, name: str, config: FusionConfig, ctx: NodeContext) -> None:
         self.name = name
@@ -135,6 +142,7 @@ class FusionEkf:
         if config.map_session_in is not None:
             self._session_in = load_session(config.map_session_in)  # InputError names file and key
         self._n_imu = 0
+        self._prior_map: tuple[str, str, str] | None = None  # (port, map frame, camera frame) of the latest pose
         self._still = _Stillness(config.zupt.window, config.zupt.accel_std_m_s2, config.zupt.gyro_rad_s)
         self._still_count = 0
         self._zupt_model = VelocityMeasurement(self.layout, frame="world")
@@ -311,6 +319,9 @@ class FusionEkf:
             else:
                 self._still_count = 0
         self._n_imu += 1
+        every = self.c.tracker_prior_every
+        if every is not None and self._n_imu % every == 0 and self._prior_map is not None:
+            self._emit_tracker_prior(rec.t_ns)
         if self._n_imu % self.c.output_decimation == 0:
             self._check_timeouts(rec.t_ns)
             self._emit(rec.t_ns)
@@ -399,19 +410,24 @@ class FusionEkf:
         T = self.T_imu_sensor[port]
         vm = self._vmaps.get(rec.frame_id)
         if vm is None:
-            if len(self._vmaps) >= self.c.max_visual_maps:
-                self.ctx.count("visual_maps_exhausted")
-                self._warn_once("vmaps", "more visual maps than max_visual_maps=%d; poses of %r ignored",
-                                self.c.max_visual_maps, rec.frame_id)
-                return None
             known = self._session_in.tie(rec.frame_id) if self._session_in is not None else None
             s0: float | None = None
             if known is None and self.c.init.scale_baseline_m is not None:
                 s0 = self._baseline_scale(rec.frame_id, T, z[0])
                 if s0 is None:
                     return None
+            block = f"vmap{len(self._vmaps)}"
+            if len(self._vmaps) >= self.c.max_visual_maps:
+                # the map seen longest ago gives its block to the new one (it is no longer tied)
+                old = min(self._vmaps, key=lambda k: self._vmaps[k].last_t_ns)
+                self.ctx.count("visual_maps_recycled")
+                self._warn_once("vmaps", "more visual maps than max_visual_maps=%d: the block of the map seen "
+                                "longest ago is reused (first: %r for %r)", self.c.max_visual_maps, old,
+                                rec.frame_id)
+                block = self._vmaps.pop(old).block
             origin = np.zeros(3) if known is not None else z[0].copy()
-            vm = self._vmaps[rec.frame_id] = _VisualMap(f"vmap{len(self._vmaps)}", origin, deque())
+            vm = self._vmaps[rec.frame_id] = _VisualMap(block, origin, deque(), anchor_t_ns=rec.t_ns,
+                                                        last_t_ns=rec.t_ns)
             self.ctx.count("visual_maps")
             model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
             if known is not None:
@@ -428,12 +444,83 @@ class FusionEkf:
             m.init_only = True
             return rec.t_ns, m
         vm.n += 1
+        t_prev, vm.last_t_ns = vm.last_t_ns, rec.t_ns
+        self._prior_map = (port, rec.frame_id, rec.child_frame_id)
         if vm.n % 10 == 0:
             vm.keyframes.append(z[0].copy())
         z_rel = (z[0] - vm.origin, z[1])
-        self._visual_still(vm, rec.t_ns, z_rel[0], src)
+        self._visual_still(vm, rec.t_ns, z[0], src)
         model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
-        return rec.t_ns, Measurement(port, model, z_rel, self._noise(src, model, rec.covariance, "pose"), gate)
+        R = self._noise(src, model, rec.covariance, "pose")
+        if src.metric_noise:  # metres -> visual units at the current scale
+            s = float(self.engine.flt.x["scale"][0]) if self.engine is not None else 1.0
+            n_p = len(model.pos_axes)
+            R[:n_p, :] *= s
+            R[:, :n_p] *= s
+        m = Measurement(port, model, z_rel, R, gate)
+        turn = 0.0 if vm.last_R is None else float(np.linalg.norm(Rotation.from_matrix(vm.last_R.T @ z[1]).as_rotvec()))
+        vm.last_R = z[1]
+        vm.turned_rad += turn
+        if src.scale_turn_std is not None:
+            vm.scale_var_rel += src.scale_turn_std**2 * turn
+        dt_s = (rec.t_ns - t_prev) * 1e-9
+        if src.turn_skip_rad_s is not None and dt_s > 0 and turn / dt_s > src.turn_skip_rad_s:
+            # a fast turn: the IMU carries the pose through it; tie the map again after it
+            vm.after_turn = True
+            self.ctx.count(f"{port}_skipped_turning")
+            return None
+        var_rel, vm.scale_var_rel = vm.scale_var_rel, 0.0
+        if var_rel > 0:
+            m.on_apply = self._scale_diffusion(var_rel)
+        rejected = self._rejections.get(port, 0)
+        due = ((src.reanchor_s is not None and rec.t_ns - vm.anchor_t_ns >= src.reanchor_s * 1e9)
+               or (src.reanchor_rotation_rad is not None and vm.turned_rad >= src.reanchor_rotation_rad))
+        lost_scale = src.reanchor_after_rejections is not None and rejected >= src.reanchor_after_rejections
+        after_turn, vm.after_turn = vm.after_turn, False
+        if not (due or lost_scale or after_turn):
+            return rec.t_ns, m
+        # fuse this pose against the old anchor (unless the old anchor is not to be trusted), then tie the
+        # map again at it
+        assert self.engine is not None
+        if after_turn and not lost_scale:
+            self.ctx.count(f"{port}_anchors_after_turn")
+        elif not lost_scale:
+            result = self.engine.measure(rec.t_ns, m)
+            self.ctx.count(f"{port}_{result}")
+            self._rejections[port] = rejected + 1 if result == "rejected" else 0
+        else:
+            self._rejections[port] = 0
+            self.ctx.count(f"{port}_scale_resets")
+            self.ctx.log.info("visual map %r: %d poses in a row gated out at t_ns=%d: tied again, scale found anew",
+                              rec.frame_id, rejected, rec.t_ns)
+        vm.origin = z[0].copy()
+        vm.anchor_t_ns = rec.t_ns
+        vm.turned_rad = 0.0
+        anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
+        tie = self._map_initializer(vm.block, T, src, scale_std_frac=(
+            src.reanchor_scale_std_frac if lost_scale else None))
+        grow = m.on_apply if after_turn and not lost_scale else None
+
+        def re_tie(flt: Filter, z_a: Any) -> None:
+            if grow is not None:
+                grow(flt, z_a)
+            tie(flt, z_a)
+
+        anchor.on_apply = re_tie
+        self.engine.measure(rec.t_ns, anchor)
+        self.ctx.count(f"{port}_anchors")
+        return None
+
+    def _scale_diffusion(self, var_rel: float) -> Any:
+        """Grow the scale's variance by ``var_rel * scale^2`` (replayed with the measurement it rides on)."""
+        i_s = self.layout.slice("scale").start
+
+        def apply(flt: Filter, z: Any) -> None:
+            P = flt.P.copy()
+            P[i_s, i_s] += var_rel * float(flt.x["scale"][0]) ** 2
+            flt.P = P
+
+        return apply
 
     def _visual_still(self, vm: _VisualMap, t_ns: int, z_p: F, src: SourceConfig) -> None:
         """Zero-velocity update when the tracker's velocity, fitted over a window, is below 3 sigma of
@@ -480,9 +567,11 @@ class FusionEkf:
         self.ctx.log.info("visual map %r: first scale %.4f from a %.2f m baseline", frame_id, dz / dp, dp)
         return dz / dp
 
-    def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None) -> Any:
+    def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None,
+                         scale_std_frac: float | None = None) -> Any:
         """Tie a new visual map's frame to the world through the current estimate (at scale ``s0`` when
-        a baseline gave one)."""
+        a baseline gave one; with ``scale_std_frac`` the current scale gets that relative sigma, its
+        correlations dropped)."""
         l, R_is = T[:3, 3], T[:3, :3]
         i_s = self.layout.slice("scale")
         s_std = self.c.init.scale_baseline_std_frac * (s0 or 1.0)
@@ -499,13 +588,18 @@ class FusionEkf:
 
         def apply(flt: Filter, z: tuple[F, F]) -> None:
             x, P = flt.x, flt.P
-            if s0 is not None:
+            if s0 is not None or scale_std_frac is not None:
                 x = x.copy()
-                x["scale"] = [s0]
+                std = s_std
+                if s0 is not None:
+                    x["scale"] = [s0]
+                else:
+                    assert scale_std_frac is not None
+                    std = scale_std_frac * float(x["scale"][0])
                 P = P.copy()
                 P[i_s, :] = 0.0
                 P[:, i_s] = 0.0
-                P[i_s, i_s] = s_std**2
+                P[i_s, i_s] = std**2
             flt.x, flt.P = initialize_block(x, P, block, value_of, z, Rz, z_boxplus)
 
         return apply
@@ -606,6 +700,21 @@ class FusionEkf:
         cov_tw[3:, 3:] = np.asarray(eng.flt.P[ig, ig]) + np.eye(3) * self.c.gyro_noise_density**2
         self.ctx.emit("twist", TwistEstimate(t_ns, Rt @ x["v"], w, self.c.body_frame, self.c.body_frame, cov_tw))
         self.ctx.emit("control", VelocitySync(t_ns, x["v"].copy(), P_v.copy(), self.c.map_frame))
+
+    def _emit_tracker_prior(self, t_ns: int) -> None:
+        """The tracker camera's pose in its own map as the filter predicts it (map units), on the
+        ``tracker_prior`` control output: ``z_p = origin + s R_wvᵀ (p + R l - p_wv)``, ``z_R = R_wvᵀ R R_is``."""
+        assert self.engine is not None and self._prior_map is not None
+        port, fid, child = self._prior_map
+        vm = self._vmaps.get(fid)
+        if vm is None:
+            return
+        x = self.engine.flt.x
+        T = self.T_imu_sensor[port]
+        p_wv, R_wv = x[vm.block]
+        z_p = vm.origin + float(x["scale"][0]) * R_wv.T @ (x["p"] + x["R"] @ T[:3, 3] - p_wv)
+        z_R = R_wv.T @ x["R"] @ T[:3, :3]
+        self.ctx.emit("tracker_prior", PosePrior(t_ns, z_p, Rotation.from_matrix(z_R).as_quat(), fid, child))
 
     def close(self) -> None:
         if self.engine is None:

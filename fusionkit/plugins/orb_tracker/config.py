@@ -96,6 +96,10 @@ class OrbTrackerConfig(StrictModel):
         "full", description="How an external prior (pose or twist input) shapes the motion model: 'full' "
                             "uses its rotation and its translation scaled into map units, 'rotation' only "
                             "its rotation, 'ignore' disables it")
+    control_prior: bool = Field(True, description="Use PosePrior records on the `control` input (e.g. the "
+                                                  "fusion graph's camera pose in this map, map units) as the "
+                                                  "motion model's prior, before `prior` / `prior_twist`; "
+                                                  "priors in another map's frame are ignored")
     T_body_cam: list[list[float]] | None = Field(
         None, description="4x4 extrinsic: camera optical frame in the prior's body frame (metres); "
                           "None = the prior is given in the camera frame itself")

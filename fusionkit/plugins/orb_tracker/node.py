@@ -1,7 +1,10 @@
 """The ``orb_tracker`` node: camera frames in, camera poses out (with a tracking state on every pose).
 
 Optional inputs: ``prior`` (poses, e.g. IMU dead reckoning or the fusion graph) and ``prior_twist``
-(velocities); either gives the motion model the camera's relative motion between two frames.
+(velocities); either gives the motion model the camera's relative motion between two frames.  ``control``
+takes :class:`~fusionkit.core.types.PosePrior` feedback (the fusion graph's prediction of the camera in
+this tracker's own map, in map units; used first).  After a map reset the poses carry a new frame id
+(``<world_frame>_<k>`` for the k-th new map), so that a consumer can tell the maps apart.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from scipy.spatial.transform import Rotation
 from fusionkit.core.frames import exp_so3, inv_se3
 from fusionkit.core.node import NodeContext
 from fusionkit.core.profiling import TaskRecord
-from fusionkit.core.types import CameraFrame, PoseEstimate, Record, TwistEstimate
+from fusionkit.core.types import CameraFrame, PoseEstimate, PosePrior, Record, TwistEstimate
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.config import OrbTrackerConfig
 from fusionkit.plugins.orb_tracker.features import to_grey
@@ -33,8 +36,9 @@ class OrbTracker:
     plugin_name: ClassVar[str] = "orb_tracker"
     kind: ClassVar[str] = "source"
     Config: ClassVar[type[OrbTrackerConfig]] = OrbTrackerConfig
-    inputs: ClassVar[dict[str, str]] = {"camera": "camera", "prior": "pose", "prior_twist": "twist"}
-    optional_inputs: ClassVar[tuple[str, ...]] = ("prior", "prior_twist")
+    inputs: ClassVar[dict[str, str]] = {"camera": "camera", "prior": "pose", "prior_twist": "twist",
+                                        "control": "control"}
+    optional_inputs: ClassVar[tuple[str, ...]] = ("prior", "prior_twist", "control")
     outputs: ClassVar[dict[str, str]] = {"pose": "pose"}
 
     def __init__(self, name: str, config: OrbTrackerConfig, ctx: NodeContext) -> None:
@@ -54,6 +58,7 @@ class OrbTracker:
         self._T_w_c_last = np.eye(4)
         self._prior_poses: deque[tuple[int, Arr]] = deque(maxlen=400)
         self._prior_twists: deque[tuple[int, Arr, Arr]] = deque(maxlen=400)
+        self._control_poses: deque[tuple[int, Arr]] = deque(maxlen=400)  # T_map_cam, map units
 
     def _record_task(self, task: str, start_s: float, duration_s: float) -> None:
         """Back-end timings, appended as records of their own.
@@ -70,7 +75,20 @@ class OrbTracker:
             self.ctx.profiler.records.append(TaskRecord(f"{self.name}@{thread.name}", task, start_s, duration_s))
 
     # ---- inputs
+    @property
+    def map_frame(self) -> str:
+        """Frame id of the current map: ``world_frame``, then ``world_frame_<k>`` after the k-th reset."""
+        k = self.tracker.counters.get("map_resets", 0) if self.tracker is not None else 0
+        return self.c.world_frame if k == 0 else f"{self.c.world_frame}_{k}"
+
     def process(self, port: str, record: Record) -> None:
+        if port == "control":
+            if isinstance(record, PosePrior) and self.c.control_prior:
+                if record.frame_id == self.map_frame:
+                    self._control_poses.append((record.t_ns, _matrix(record.p_m, record.quat_xyzw)))
+                else:
+                    self.ctx.count("control_priors_other_map")
+            return
         if port == "prior":
             if isinstance(record, PoseEstimate):
                 self._prior_poses.append((record.t_ns, record.matrix()))
@@ -113,7 +131,7 @@ class OrbTracker:
     def _emit(self, t_ns: int, state: str) -> None:
         T = self._T_w_c_last
         q = Rotation.from_matrix(T[:3, :3]).as_quat()
-        self.ctx.emit("pose", PoseEstimate(t_ns, T[:3, 3].copy(), q, self.c.world_frame, self.c.camera_frame,
+        self.ctx.emit("pose", PoseEstimate(t_ns, T[:3, 3].copy(), q, self.map_frame, self.c.camera_frame,
                                            None, state))
 
     # ---- priors
@@ -125,6 +143,12 @@ class OrbTracker:
     def _prior_motion(self, t0: int, t1: int) -> Arr | None:
         if self.c.prior_weight == "ignore":
             return None
+        if self._control_poses:  # camera poses in this map already: T_c1_c0 directly
+            a = _pose_at(self._control_poses, t0, tol_ns=20_000_000)
+            b = _pose_at(self._control_poses, t1, tol_ns=20_000_000)
+            if a is not None and b is not None:
+                self.ctx.count("control_priors_used")
+                return inv_se3(inv_se3(a) @ b)
         if self._prior_poses:
             a = _pose_at(self._prior_poses, t0)
             b = _pose_at(self._prior_poses, t1)
@@ -145,6 +169,13 @@ class OrbTracker:
             self.tracker.close()
             for key, n in {**self.tracker.counters, **self.tracker.mapper.stats}.items():
                 self.ctx.count(key, n)
+
+
+def _matrix(p: Arr, quat_xyzw: Arr) -> Arr:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_quat(quat_xyzw).as_matrix()
+    T[:3, 3] = p
+    return T
 
 
 def _pose_at(poses: deque[tuple[int, Arr]], t_ns: int, tol_ns: int = 100_000_000) -> Arr | None:
