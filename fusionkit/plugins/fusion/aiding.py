@@ -12,10 +12,11 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from fusionkit.core.filters.inertial import skew
+from fusionkit.core.state import State, StateLayout, log_so3_fast
 
 F = NDArray[np.float64]
 
-__all__ = ["OutputFrame", "heading_yaw", "start_from_orientation", "velocity_at_imu"]
+__all__ = ["OutputFrame", "TiltMeasurement", "heading_yaw", "start_from_orientation", "velocity_at_imu"]
 
 
 def start_from_orientation(quat_xyzw: F, T_imu_out: F) -> tuple[F, F]:
@@ -58,3 +59,28 @@ class OutputFrame:
         J[:3, 3:] = -R @ skew(self.l)
         J[3:, 3:] = self.R_io.T
         return np.asarray(J @ cov @ J.T)
+
+
+class TiltMeasurement:
+    """Roll and pitch of an attitude measurement ``z = R_world_imu`` (3x3) as its tilt: the rotation error
+    about the world's x and y axes, blind to yaw (an AHRS whose heading is not to be trusted)::
+
+        y = [e_x e_y]ᵀ R̂ log(R̂ᵀ z)        H = [e_x e_y]ᵀ R   (on the R block; R exp(δθ) perturbation)
+    """
+
+    dim = 2
+
+    def __init__(self, layout: StateLayout) -> None:
+        self._ith = layout.slice("R").start
+        self._n = layout.size
+
+    def predict(self, x: State) -> F:
+        return np.asarray(x.values["R"])
+
+    def residual(self, z: F, z_hat: F) -> F:
+        return np.asarray((z_hat @ log_so3_fast(z_hat.T @ np.asarray(z)))[:2])
+
+    def jacobian(self, x: State) -> F:
+        H = np.zeros((2, self._n))
+        H[:, self._ith:self._ith + 3] = x.values["R"][:2]
+        return H

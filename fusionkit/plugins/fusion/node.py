@@ -25,7 +25,13 @@ from fusionkit.core.node import NodeContext
 from fusionkit.core.state import State, imu_state_layout
 from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, PosePrior, Record, TwistEstimate, VelocitySync
 from fusionkit.errors import ConfigError, FusionkitError
-from fusionkit.plugins.fusion.aiding import OutputFrame, heading_yaw, start_from_orientation, velocity_at_imu
+from fusionkit.plugins.fusion.aiding import (
+    OutputFrame,
+    TiltMeasurement,
+    heading_yaw,
+    start_from_orientation,
+    velocity_at_imu,
+)
 from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
 from fusionkit.plugins.fusion.engine import FusionEngine, Measurement
 from fusionkit.plugins.fusion.geodesy import EnuOrigin
@@ -121,7 +127,10 @@ class FusionEkf:
         self._out = None if config.output_frame is None else OutputFrame(
             self._lookup("output_frame", config.output_frame))
         io = config.imu_orientation
-        self._orient_model = None if io is None else PoseMeasurement(self.layout, io.measures)
+        self._orient_model: PoseMeasurement | TiltMeasurement | None = None
+        if io is not None:  # roll and pitch alone: the tilt (analytic H, blind to yaw); else named angles
+            self._orient_model = (TiltMeasurement(self.layout) if sorted(io.measures) == ["pitch", "roll"]
+                                  else PoseMeasurement(self.layout, io.measures))
         self._orient_gate = None if io is None or io.gate_probability >= 1 else chi2_gate(
             len(io.measures), io.gate_probability)
         self._body_v: F | None = None  # latest body-frame velocity direction (IMU frame), for gps_track
@@ -254,8 +263,11 @@ class FusionEkf:
         if self.engine is None:
             if self.c.init.mode == "gps_track" and port == self.c.init.gps_source:
                 meas = self._measurement(port, src, record)
-                if meas is not None and meas[1].model.dim == 3:
-                    self._track_init(meas[0], np.asarray(meas[1].z, dtype=float))
+                axes = list(getattr(meas[1].model, "axes", [])) if meas is not None else []
+                if meas is not None and {0, 1} <= set(axes):  # east and north at least (z 0 if not given)
+                    p = np.zeros(3)
+                    p[axes] = np.asarray(meas[1].z, dtype=float)
+                    self._track_init(meas[0], p)
             else:
                 self.ctx.count("measurements_before_start")
             return
@@ -336,7 +348,8 @@ class FusionEkf:
         if self._rejections.get("imu_orientation", 0) >= io.max_consecutive_rejections and gate is not None:
             gate = None
             self.ctx.count("imu_orientation_gate_overrides")
-        z = (np.zeros(3), Rotation.from_quat(rec.orientation_quat_xyzw).as_matrix())
+        R_meas = Rotation.from_quat(rec.orientation_quat_xyzw).as_matrix()
+        z = R_meas if isinstance(self._orient_model, TiltMeasurement) else (np.zeros(3), R_meas)
         m = Measurement("imu_orientation", self._orient_model, z, np.eye(len(io.measures)) * io.rotation_std_rad**2,
                         gate)
         result = eng.measure(rec.t_ns, m)

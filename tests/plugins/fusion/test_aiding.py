@@ -174,3 +174,18 @@ def test_gps_track_heading_uses_the_body_velocity_direction() -> None:
 def test_output_frame_must_be_in_the_tree() -> None:
     with pytest.raises(ConfigError, match=r"output_frame"):
         _node(TransformTree(), imu_frame="imu_link", output_frame="base_link")
+
+
+def test_tilt_measurement_jacobian_and_blind_to_yaw() -> None:
+    from fusionkit.core.filters.base import numeric_measurement_jacobian
+    from fusionkit.core.state import State, imu_state_layout
+    from fusionkit.plugins.fusion.aiding import TiltMeasurement
+
+    lay = imu_state_layout(0)
+    x = State(lay, {"R": exp_so3_fast(np.array([0.3, -1.2, 2.0]))})
+    m = TiltMeasurement(lay)
+    np.testing.assert_allclose(m.jacobian(x), numeric_measurement_jacobian(m, x), atol=1e-8)
+    Rz = exp_so3_fast(np.array([0.0, 0.0, 0.7]))
+    np.testing.assert_allclose(m.residual(Rz @ x["R"], m.predict(x)), 0.0, atol=1e-12)  # a yaw-only change
+    Rx = exp_so3_fast(np.array([0.05, 0.0, 0.0]))  # a 0.05 rad roll about the world x axis
+    np.testing.assert_allclose(m.residual(Rx @ x["R"], m.predict(x)), [0.05, 0.0], atol=1e-12)

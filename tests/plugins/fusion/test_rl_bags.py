@@ -1,9 +1,12 @@
 """Real ROS 1 bags of robot_localization's regression tests (../shared/data/robot_localization_bags):
 IMU + wheel odometry through fusion_ekf with the configs in configs/, run by the runner; the end
-position must lie within the tolerance of robot_localization's stored end position (SOURCE.md)."""
+position must lie within the tolerance of robot_localization's stored end position (SOURCE.md); the
+Husky bag's GPS fused in as well keeps the track on the fixes (rl_gps_experiment.py)."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 from collections.abc import Callable
 from pathlib import Path
 
@@ -13,6 +16,12 @@ import pytest
 from fusionkit.runner import run_pipeline
 
 CONFIGS = Path(__file__).resolve().parents[3] / "configs"
+
+_spec = importlib.util.spec_from_file_location("rl_gps_experiment", Path(__file__).with_name("rl_gps_experiment.py"))
+assert _spec is not None and _spec.loader is not None
+experiment = importlib.util.module_from_spec(_spec)
+sys.modules.setdefault("rl_gps_experiment", experiment)
+_spec.loader.exec_module(experiment)
 
 # bag, config, robot_localization's stored final (x, y, z) in m and its tolerance in m (SOURCE.md)
 CASES = [
@@ -37,3 +46,14 @@ def test_end_position_within_robot_localization_tolerance(shared_data: Callable[
     # the output never stops: no gap in the poses longer than two output periods
     t = np.array([p.t_ns for p in res.poses]) * 1e-9
     assert float(np.max(np.diff(t))) < 0.25
+
+
+def test_husky_with_gps_follows_the_fixes(shared_data: Callable[[str], Path]) -> None:
+    """IMU (tilt) + wheels + GPS: the track stays on the SBAS fixes (about 1-2 m noise) in their own ENU
+    frame, with no alignment; without the GPS the same bag's track is 21 m RMS off even after one."""
+    r = experiment.compare(shared_data("robot_localization_bags") / "test1.bag", CONFIGS / "imu_odometry_gps.yaml")
+    assert r.n_fixes > 950
+    assert r.rmse_raw_m < 2.5, r
+    assert abs(r.yaw_deg) < 3.0, r  # the filter's heading agrees with the GPS track's
+    assert r.counters["gps_fix_accepted"] == r.n_fixes
+    assert r.start_delay_s < 15.0  # gps_track waits for 8 m of GPS track
