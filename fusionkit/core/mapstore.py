@@ -10,12 +10,19 @@ on a mistake.  :func:`align_points` estimates the similarity between two maps fr
 points (Umeyama: rotation from scipy's Kabsch solver, then scale and translation), and
 :func:`merge_ties` re-expresses one map's tie through another's when the tracker relocalizes an old
 map in a new one, so that both describe the same world.
+
+A session may also name *occupancy grids* (a 2D LIDAR's map, :class:`OccupancyGrid`): each is its own
+compressed ``.npz`` file (:func:`save_grid` / :func:`load_grid`), and ``MapSession.grids`` maps the
+grid's frame id to that file's path relative to the session file.  Sessions without grids are written
+exactly as before.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import math
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,14 +33,17 @@ from scipy.spatial.transform import Rotation
 
 from fusionkit.core.frames import Sim3
 from fusionkit.errors import InputError
-from fusionkit.io.atomic import atomic_write_text
+from fusionkit.io.atomic import atomic_write_bytes, atomic_write_text
 
 __all__ = [
     "MapSession",
     "MapTie",
+    "OccupancyGrid",
     "align_points",
+    "load_grid",
     "load_session",
     "merge_ties",
+    "save_grid",
     "save_session",
 ]
 
@@ -41,6 +51,8 @@ F = NDArray[np.float64]
 
 FORMAT = "fusionkit-map-session"
 VERSION = 1
+GRID_FORMAT = "fusionkit-occupancy-grid"
+GRID_VERSION = 1
 
 
 @dataclass
@@ -68,9 +80,29 @@ class MapSession:
     world_frame: str = "world"
     maps: dict[str, MapTie] = field(default_factory=dict)
     aliases: dict[str, str] = field(default_factory=dict)  #: merged map -> the map it was merged into
+    grids: dict[str, str] = field(default_factory=dict)  #: grid frame id -> its .npz, relative to the session
 
     def tie(self, frame_id: str) -> MapTie | None:
         return self.maps.get(self.aliases.get(frame_id, frame_id))
+
+
+@dataclass
+class OccupancyGrid:
+    """A 2D occupancy grid in the x-y plane of frame ``frame_id``.
+
+    ``probability[row, col]`` is the occupancy probability (0..1, 0.5 unknown) of the cell whose
+    lower-left corner is ``origin_xy_m + (col, row) * resolution_m``: row 0 is the smallest y.
+    """
+
+    frame_id: str
+    resolution_m: float
+    origin_xy_m: F
+    probability: NDArray[np.float32]
+
+    def cell_of(self, xy: ArrayLike) -> NDArray[np.intp]:
+        """``(row, col)`` of the cells holding the points ``xy`` ((N, 2) or (2,), metres)."""
+        P = np.asarray(xy, dtype=float)
+        return np.floor((P[..., ::-1] - self.origin_xy_m[::-1]) / self.resolution_m).astype(np.intp)
 
 
 def align_points(p_a: ArrayLike, p_b: ArrayLike) -> Sim3:
@@ -118,7 +150,48 @@ def save_session(path: str | Path, session: MapSession) -> None:
             for fid, t in session.maps.items()
         },
     }
+    if session.grids:
+        doc["grids"] = dict(session.grids)
     atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
+
+
+def save_grid(path: str | Path, grid: OccupancyGrid) -> None:
+    """Write ``grid`` as a compressed ``.npz`` (with a format tag and version), atomically."""
+    p = np.asarray(grid.probability, dtype=np.float32)
+    if p.ndim != 2 or not np.all(np.isfinite(p)) or (p.size and (p.min() < 0 or p.max() > 1)):
+        raise ValueError(f"save_grid: probability must be a finite 2-D array within 0..1, got shape {p.shape}")
+    buf = io.BytesIO()
+    np.savez_compressed(buf, format=np.array(GRID_FORMAT), version=np.array(GRID_VERSION),
+                        frame_id=np.array(grid.frame_id), resolution_m=np.array(float(grid.resolution_m)),
+                        origin_xy_m=np.asarray(grid.origin_xy_m, dtype=float), probability=p)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_grid(path: str | Path) -> OccupancyGrid:
+    """Read a grid written by :func:`save_grid`; a mistake raises an InputError naming the file and key."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            doc = {k: z[k] for k in z.files}
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such occupancy grid file") from None
+    except (OSError, ValueError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{path}: not an occupancy grid .npz ({exc})") from None
+    if str(doc.get("format", "")) != GRID_FORMAT:
+        raise InputError(f"{path}: format: expected {GRID_FORMAT!r}, got {str(doc.get('format'))!r}")
+    if int(doc.get("version", -1)) != GRID_VERSION:
+        raise InputError(f"{path}: version: expected {GRID_VERSION}, got {doc.get('version')!r}")
+    for key in ("frame_id", "resolution_m", "origin_xy_m", "probability"):
+        if key not in doc:
+            raise InputError(f"{path}: {key}: missing")
+    res = float(doc["resolution_m"])
+    if not math.isfinite(res) or res <= 0:
+        raise InputError(f"{path}: resolution_m: expected a positive number, got {res!r}")
+    origin = _vec(path, "origin_xy_m", doc["origin_xy_m"], (2,))
+    prob = np.asarray(doc["probability"])
+    if prob.ndim != 2 or prob.dtype.kind != "f" or not np.all(np.isfinite(prob)):
+        raise InputError(f"{path}: probability: expected a finite 2-D float array, got {prob.dtype} {prob.shape}")
+    return OccupancyGrid(str(doc["frame_id"]), res, origin, prob.astype(np.float32))
 
 
 def _vec(path: Path, key: str, value: Any, shape: tuple[int, ...]) -> F:
@@ -152,7 +225,10 @@ def load_session(path: str | Path) -> MapSession:
     maps = doc.get("maps")
     if not isinstance(maps, dict):
         raise InputError(f"{path}: maps: expected a mapping of frame id -> tie, got {type(maps).__name__}")
-    session = MapSession(str(doc.get("world_frame", "world")), {}, dict(doc.get("aliases") or {}))
+    grids = doc.get("grids", {})
+    if not isinstance(grids, dict) or not all(isinstance(v, str) for v in grids.values()):
+        raise InputError(f"{path}: grids: expected a mapping of frame id -> grid file name, got {grids!r}")
+    session = MapSession(str(doc.get("world_frame", "world")), {}, dict(doc.get("aliases") or {}), dict(grids))
     for fid, m in maps.items():
         where = f"maps.{fid}"
         if not isinstance(m, dict):

@@ -9,7 +9,17 @@ import numpy as np
 import pytest
 
 from fusionkit.core.frames import Sim3, exp_so3
-from fusionkit.core.mapstore import MapSession, MapTie, align_points, load_session, merge_ties, save_session
+from fusionkit.core.mapstore import (
+    MapSession,
+    MapTie,
+    OccupancyGrid,
+    align_points,
+    load_grid,
+    load_session,
+    merge_ties,
+    save_grid,
+    save_session,
+)
 from fusionkit.errors import InputError
 
 
@@ -71,3 +81,46 @@ def test_load_errors_name_file_and_key(tmp_path: Path) -> None:
     p.write_text(json.dumps({"format": "other"}))
     with pytest.raises(InputError, match="format: expected 'fusionkit-map-session'"):
         load_session(p)
+
+
+def test_occupancy_grid_roundtrip_through_a_session(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    prob = rng.uniform(0.0, 1.0, (30, 50)).astype(np.float32)
+    grid = OccupancyGrid("map", 0.05, np.array([-1.25, 2.5]), prob)
+    save_grid(tmp_path / "map_grid.npz", grid)
+    save_session(tmp_path / "s.json", MapSession("world", {}, {}, {"map": "map_grid.npz"}))
+    s = load_session(tmp_path / "s.json")
+    back = load_grid(tmp_path / s.grids["map"])
+    assert back.frame_id == "map" and back.resolution_m == 0.05
+    np.testing.assert_array_equal(back.probability, prob)
+    np.testing.assert_allclose(back.origin_xy_m, [-1.25, 2.5])
+    # cell (row 3, col 7) spans x in [-0.9, -0.85), y in [2.65, 2.7)
+    np.testing.assert_array_equal(back.cell_of([-0.87, 2.68]), [3, 7])
+
+
+def test_session_without_grids_is_written_as_before(tmp_path: Path) -> None:
+    save_session(tmp_path / "s.json", MapSession("world", {"vmap_a": _tie()}))
+    assert "grids" not in json.loads((tmp_path / "s.json").read_text())
+    assert load_session(tmp_path / "s.json").grids == {}
+
+
+def test_grid_load_errors_name_file_and_key(tmp_path: Path) -> None:
+    p = tmp_path / "g.npz"
+    with pytest.raises(InputError, match="no such occupancy grid file"):
+        load_grid(p)
+    p.write_bytes(b"not a zip")
+    with pytest.raises(InputError, match=r"g\.npz: not an occupancy grid \.npz"):
+        load_grid(p)
+    np.savez(p, format=np.array("fusionkit-occupancy-grid"), version=np.array(1), frame_id=np.array("map"),
+             resolution_m=np.array(-1.0), origin_xy_m=np.zeros(2), probability=np.zeros((2, 2)))
+    with pytest.raises(InputError, match=r"g\.npz: resolution_m: expected a positive number"):
+        load_grid(p)
+    with pytest.raises(ValueError, match=r"within 0\.\.1"):
+        save_grid(p, OccupancyGrid("map", 0.1, np.zeros(2), np.full((2, 2), 1.5, np.float32)))
+    s = tmp_path / "s.json"
+    save_session(s, MapSession("world"))
+    doc = json.loads(s.read_text())
+    doc["grids"] = ["map_grid.npz"]
+    s.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"s\.json: grids: expected a mapping"):
+        load_session(s)
