@@ -45,7 +45,8 @@ nodes:
       output_decimation: 10            # 20 Hz output
       init:
         mode: static                   # the wearer stands still at the start
-        static_samples: 200            # 1 s: tilt from gravity, gyro bias from the mean rate
+        static_samples: 10             # 0.05 s: tilt from gravity, gyro bias from the mean rate (output from
+                                       # then on; zero-velocity updates refine it while the wearer stands)
         scale: 1.0                     # initial scale guess, visual units per metre
         scale_std: 2.0                 # its sigma (a monocular map's unit is arbitrary)
         scale_baseline_m: 0.5          # a map starts while walking: first scale from 0.5 m of inertial motion
@@ -57,13 +58,15 @@ nodes:
           model: visual_pose           # tracker pose in its own map, through the scale and map states
           measures: [x, y, z, roll, pitch, yaw]  # fused dimensions, by name
           sensor_frame: cam0           # the poses are of cam0: T_imu0_cam0 from the recording
-          position_std_m: 0.01         # metres (metric_noise), one sigma
+          position_std_m: 0.005        # metres (metric_noise), one sigma
           metric_noise: true           # ... turned into map units by the current scale estimate
           rotation_std_rad: 0.01       # rad
           skip_status: [lost, initializing]  # repeated poses while lost are not fused
           gate_probability: 0.999      # Mahalanobis gate
           timeout_s: 0.5               # predict only after 0.5 s without a tracked pose
-          reanchor_rotation_rad: 0.15  # tie the map again after 0.15 rad of camera turn (its scale changes in turns)
+          reanchor_rotation_rad: 0.5   # tie the map again after 0.5 rad of camera turn (its scale changes in turns)
+          reanchor_keep_rotation: false  # such a tie takes the map frame's rotation from the estimate too
+          turn_skip_rad_s: 1.0         # poses in turns faster than 1 rad/s are not fused (IMU only), tie after
           scale_turn_std: 0.05         # relative scale random walk per sqrt(rad) of camera turn
           reanchor_after_rejections: 5 # 5 gated-out poses in a row: tie again, scale found anew (a scale collapse)
           reanchor_scale_std_frac: 0.5 # scale sigma after that, fraction

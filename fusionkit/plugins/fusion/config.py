@@ -72,6 +72,11 @@ class SourceConfig(StrictModel):
                                           "<port>_skipped_turning; a monocular tracker is least accurate there, "
                                           "the IMU carries the pose) and the map is tied again at the next one; "
                                           "None: every pose is fused")
+    reanchor_keep_rotation: bool = Field(False, description="visual_pose: a re-tie (reanchor_s, "
+                                         "reanchor_rotation_rad, turns) moves only the map frame's origin and "
+                                         "keeps its rotation and what the filter knows of it (a tracker's "
+                                         "rotation drifts far less than its scale); False: the whole frame is "
+                                         "tied again from the current estimate")
     reanchor_after_rejections: int | None = Field(None, ge=1, description="visual_pose: after this many gated-out "
                                                   "poses in a row, tie the map again and let its scale be found "
                                                   "anew (sigma reanchor_scale_std_frac); counted as "

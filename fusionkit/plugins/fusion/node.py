@@ -510,8 +510,9 @@ class FusionEkf:
         vm.anchor_t_ns = rec.t_ns
         vm.turned_rad = 0.0
         anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
-        tie = self._map_initializer(vm.block, T, src, scale_std_frac=(
-            src.reanchor_scale_std_frac if lost_scale else None))
+        tie = (self._map_initializer(vm.block, T, src, scale_std_frac=src.reanchor_scale_std_frac) if lost_scale
+               else self._map_retie(vm.block, T, src) if src.reanchor_keep_rotation
+               else self._map_initializer(vm.block, T, src))
         grow = m.on_apply if after_turn and not lost_scale else None
 
         def re_tie(flt: Filter, z_a: Any) -> None:
@@ -523,6 +524,43 @@ class FusionEkf:
         self.engine.measure(rec.t_ns, anchor)
         self.ctx.count(f"{port}_anchors")
         return None
+
+    def _map_retie(self, block: str, T: F, src: SourceConfig) -> Any:
+        """Move a visual map's origin to the current camera position, keeping the map frame's rotation
+        (and what the filter knows of it): ``p_wv' = p + R l - R_wv z_p / s`` with the new anchor's
+        ``z_p = 0``.  The full Jacobian of the new state, the block's own columns included, carries P."""
+        l = T[:3, 3]
+        lay = self.layout
+        sl = lay.slice(block)
+        blk = lay.block(block)
+        Rz = np.eye(3) * src.position_std_m**2
+
+        def value_of(x: State, dz: F) -> tuple[F, F]:
+            R_wv = x[block][1]
+            return x["p"] + x["R"] @ l - R_wv @ dz / float(x["scale"][0]), R_wv
+
+        def apply(flt: Filter, z: Any) -> None:
+            x, P = flt.x, flt.P
+            s = float(x["scale"][0])
+            n = lay.size
+            v0 = value_of(x, np.zeros(3))
+            eps = 1e-6
+            J = np.zeros((blk.size, n))
+            for i in range(n):
+                e = np.zeros(n)
+                e[i] = eps
+                J[:, i] = (blk.residual(value_of(x.boxplus(e), np.zeros(3)), v0)
+                           - blk.residual(value_of(x.boxplus(-e), np.zeros(3)), v0)) / (2 * eps)
+            G = np.eye(n)
+            G[sl, :] = J
+            Jz = np.zeros((n, 3))
+            Jz[sl.start:sl.start + 3, :] = -v0[1] / s * (s if src.metric_noise else 1.0)
+            x_new = x.copy()
+            x_new[block] = v0
+            P_new = G @ P @ G.T + Jz @ Rz @ Jz.T
+            flt.x, flt.P = x_new, 0.5 * (P_new + P_new.T)
+
+        return apply
 
     def _scale_diffusion(self, var_rel: float) -> Any:
         """Grow the scale's variance by ``var_rel * scale^2`` (replayed with the measurement it rides on)."""

@@ -167,6 +167,9 @@ def fuse(folder: str, pkl: str, sets: list[str], quiet: bool = False) -> dict[st
     S = umeyama(p_est, p_ref[i], with_scale=False)
     e = np.linalg.norm(S.apply(p_est) - p_ref[i], axis=1)
     S3 = umeyama(p_est, p_ref[i], with_scale=True)
+    # drift from the start: the first output pose put on the truth's (both start standing still)
+    R0 = R_ref[i[0]] @ Rotation.from_quat(out[0].quat_xyzw).as_matrix().T
+    d_first = p_ref[i] - (p_est - p_est[0]) @ R0.T - p_ref[i[0]]
     gaps = np.diff(np.concatenate([[t_ref[0]], t_est, [t_ref[-1]]])) * 1e-9
     # the scale state against the map's true local scale (map units per metre from a Sim3 fit of the
     # tracker's ok poses against the truth camera over the 2 s around each instant, same map only)
@@ -208,7 +211,8 @@ def fuse(folder: str, pkl: str, sets: list[str], quiet: bool = False) -> dict[st
                 R_e = Rotation.from_quat(out[k].quat_xyzw).as_matrix()
                 yaw_err = Rotation.from_matrix(S.R @ R_e @ R_ref[i[k]].T).as_rotvec()
                 d = S.apply(p_est[k:k + 1])[0] - p_ref[i[k]]
-                print(f"  {w0:2d}-{w0 + 2:2d} s: ATE {np.sqrt(np.mean(e[sel]**2)):.3f} m; at {w0} s error "
+                print(f"  {w0:2d}-{w0 + 2:2d} s: drift from the start {np.round(d_first[k], 3)} m; "
+                      f"ATE {np.sqrt(np.mean(e[sel]**2)):.3f} m; at {w0} s error "
                       f"{np.round(d, 3)} m, rotation error {np.round(np.degrees(yaw_err), 2)} deg")
         for k in range(0, len(ts_a), max(1, len(ts_a) // 15)):
             print(f"  t={(ts_a[k] - t_ref[0]) * 1e-9:6.2f} s scale {ss_a[k]:.4f} ({rel[k]:+.3%} of the local one)")
