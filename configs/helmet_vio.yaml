@@ -43,6 +43,7 @@ nodes:
       tracker_prior_every: 1           # send the tracker its camera pose predicted in its map every IMU sample
       imu_frame: imu0                  # the IMU frame of the rig
       output_decimation: 10            # 20 Hz output
+      gyro_limit_rad_s: 8.5            # the rig's gyro full scale: saturated samples get extra rotation noise
       init:
         mode: static                   # the wearer stands still at the start
         static_samples: 10             # 0.05 s: tilt from gravity, gyro bias from the mean rate (output from
@@ -65,7 +66,8 @@ nodes:
           gate_probability: 0.999      # Mahalanobis gate
           timeout_s: 0.5               # predict only after 0.5 s without a tracked pose
           reanchor_rotation_rad: 0.5   # tie the map again after 0.5 rad of camera turn (its scale changes in turns)
-          reanchor_keep_rotation: false  # such a tie takes the map frame's rotation from the estimate too
+          reanchor_keep_rotation: true # such a tie moves only the map's origin, its rotation stays (after
+                                       # a saturated head turn the tracker's rotation corrects the filter's)
           turn_skip_rad_s: 1.0         # poses in turns faster than 1 rad/s are not fused (IMU only), tie after
           scale_turn_std: 0.05         # relative scale random walk per sqrt(rad) of camera turn
           reanchor_after_rejections: 5 # 5 gated-out poses in a row: tie again, scale found anew (a scale collapse)

@@ -510,6 +510,7 @@ class FusionEkf:
         vm.anchor_t_ns = rec.t_ns
         vm.turned_rad = 0.0
         anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
+        # after rejections the map frame is tied anew, rotation included (the tracker's map moved)
         tie = (self._map_initializer(vm.block, T, src, scale_std_frac=src.reanchor_scale_std_frac) if lost_scale
                else self._map_retie(vm.block, T, src) if src.reanchor_keep_rotation
                else self._map_initializer(vm.block, T, src))
