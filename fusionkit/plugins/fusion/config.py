@@ -100,8 +100,9 @@ class InitConfig(StrictModel):
         "static", description="static: stand still for static_samples IMU samples (tilt from gravity, gyro bias "
                               "from the mean rate, yaw 0); gps_track: take position, velocity and heading from "
                               "the first two fixes of a gps/position source (moving vehicles; the direction of "
-                              "travel in the body is that of the latest body-frame velocity record, else the "
-                              "IMU's x axis); imu_orientation: start at the first IMU sample that carries an "
+                              "travel in the body is that of the latest body-frame velocity record, else the x "
+                              "axis of output_frame, else the IMU's); imu_orientation: start at the first IMU "
+                              "sample that carries an "
                               "orientation (an AHRS/INS attitude), R_world_imu from it, the output frame at the "
                               "world origin, velocity 0 with velocity_std_m_s, gyro bias 0 (may be moving)")
     static_samples: int = Field(200, ge=1, description="IMU samples averaged for the static start")

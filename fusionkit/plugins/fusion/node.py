@@ -235,8 +235,11 @@ class FusionEkf:
         v = (p - p1) / ((t_ns - t1) * 1e-9)
         f = np.mean(np.array(self._recent_f), axis=0)
         heading = float(np.arctan2(v[1], v[0]))
-        R = (_yaw_only(tilt_from_gravity(f), heading) if self._body_v is None
-             else heading_yaw(tilt_from_gravity(f), self._body_v, heading))
+        # the body's direction of travel: the latest body-frame velocity, else the output frame's x axis
+        # (base_link x is forward, REP-103), else the IMU's x axis
+        fwd = self._body_v if self._body_v is not None else (None if self._out is None else self._out.R_io[:, 0])
+        R = (_yaw_only(tilt_from_gravity(f), heading) if fwd is None
+             else heading_yaw(tilt_from_gravity(f), fwd, heading))
         self._start(t_ns, State(self.layout, {"p": p, "v": v, "R": R}))
         self._track.clear()
 

@@ -145,9 +145,11 @@ def test_wheel_velocity_of_base_link_turning_on_the_spot_keeps_it_in_place() -> 
     assert np.max(np.linalg.norm(ps, axis=1)) < 0.03, np.max(np.linalg.norm(ps, axis=1))
 
 
-def test_gps_track_heading_uses_the_body_velocity_direction() -> None:
+@pytest.mark.parametrize("wheels", [True, False])
+def test_gps_track_heading_uses_the_body_velocity_direction(wheels: bool) -> None:
     """An IMU on its side (the Husky mount: forward, base_link x, is the IMU's -z) driving north:
-    the start's yaw puts the body's direction of travel on the track, not the IMU's x axis."""
+    the start's yaw puts the body's direction of travel (the wheels' velocity, or without wheels the
+    output frame's x axis) on the track, not the IMU's x axis."""
     R_ib = T_BASE_IMU[:3, :3]
     R_wb = Rotation.from_euler("ZYX", [np.pi / 2, 0.0, 0.0]).as_matrix()  # heading north
     R_wi = R_wb @ R_ib
@@ -162,13 +164,14 @@ def test_gps_track_heading_uses_the_body_velocity_direction() -> None:
         t = k * 10_000_000
         node.process("imu", ImuSample(t, np.zeros(3), R_wi.T @ G, "imu_link"))
         if k % 10 == 0:
-            node.process("twist_wheels", TwistEstimate(t, np.array([1.0, 0.0, 0.0]), np.zeros(3)))
+            if wheels:
+                node.process("twist_wheels", TwistEstimate(t, np.array([1.0, 0.0, 0.0]), np.zeros(3)))
             node.process("gps_a", GpsFix(t, lat0 + (k * 0.01) / 111_000.0, lon0, 10.0))
     assert node.engine is not None
     R0 = node.engine.flt.x["R"]
     fwd = R0 @ R_ib.T @ np.array([1.0, 0.0, 0.0])  # base_link x in the world
     assert np.degrees(np.arctan2(fwd[1], fwd[0])) == pytest.approx(90.0, abs=2.0)
-    assert ctx.counters.get("measurements_before_start", 0) > 0
+    assert (ctx.counters.get("measurements_before_start", 0) > 0) == wheels  # wheels before the start
 
 
 def test_output_frame_must_be_in_the_tree() -> None:

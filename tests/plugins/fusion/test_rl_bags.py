@@ -48,12 +48,14 @@ def test_end_position_within_robot_localization_tolerance(shared_data: Callable[
     assert float(np.max(np.diff(t))) < 0.25
 
 
-def test_husky_with_gps_follows_the_fixes(shared_data: Callable[[str], Path]) -> None:
-    """IMU (tilt) + wheels + GPS: the track stays on the SBAS fixes (about 1-2 m noise) in their own ENU
-    frame, with no alignment; without the GPS the same bag's track is 21 m RMS off even after one."""
-    r = experiment.compare(shared_data("robot_localization_bags") / "test1.bag", CONFIGS / "imu_odometry_gps.yaml")
+@pytest.mark.parametrize(("config", "rmse_m"), [("imu_odometry_gps.yaml", 2.5), ("gps_imu.yaml", 1.0)])
+def test_husky_with_gps_follows_the_fixes(shared_data: Callable[[str], Path], config: str, rmse_m: float) -> None:
+    """IMU (tilt) + GPS, with and without the wheels: the track stays on the SBAS fixes (about 1-2 m
+    noise) in their own ENU frame, with no alignment; without the GPS the same bag's track is 21 m RMS
+    off even after one.  (Without wheels the track follows the fixes more closely: nothing holds it.)"""
+    r = experiment.compare(shared_data("robot_localization_bags") / "test1.bag", CONFIGS / config)
     assert r.n_fixes > 950
-    assert r.rmse_raw_m < 2.5, r
+    assert r.rmse_raw_m < rmse_m, r
     assert abs(r.yaw_deg) < 3.0, r  # the filter's heading agrees with the GPS track's
     assert r.counters["gps_fix_accepted"] == r.n_fixes
     assert r.start_delay_s < 15.0  # gps_track waits for 8 m of GPS track
