@@ -105,7 +105,7 @@ def _collapse(t_s: float) -> float:
 def test_scale_collapse_in_a_turn_is_tied_again(walk: dict[str, Any]) -> None:
     res, _ = _fuse(walk, _tracker_poses(walk, _collapse))
     assert res["counters"].get("pose_orb_scale_resets", 0) + res["counters"].get("pose_orb_anchors_after_turn", 0) >= 1
-    assert res["ate"] < 0.05, res  # measured 0.034 m (0.64 m tied once, below)
+    assert res["ate"] < 0.045, res  # measured 0.028 m (0.64 m tied once, below)
     assert res["gap"] <= 0.1, res
     # the same poses tied once (the previous behaviour) go far off
     once, _ = _fuse(walk, _tracker_poses(walk, _collapse), reanchor_rotation_rad=None, turn_skip_rad_s=None,
@@ -123,7 +123,7 @@ def test_new_map_after_a_loss_gets_its_own_tie(walk: dict[str, Any]) -> None:
     res, _ = _fuse(walk, _tracker_poses(walk, scale, frame))
     assert res["counters"]["visual_maps"] == 2
     assert res["gap"] <= 0.1, res  # the IMU carries the output through the loss and the new map's baseline
-    assert res["ate"] < 0.06, res  # measured 0.042 m
+    assert res["ate"] < 0.045, res  # measured 0.025 m
 
 
 def test_tracker_prior_is_the_camera_in_its_map(walk: dict[str, Any]) -> None:
