@@ -16,6 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.features import Features
@@ -47,10 +48,14 @@ def match_for_init(ref: Features, cur: Features, window_px: float = 100.0) -> tu
     if len(ref) < 8 or len(cur) < 8:
         z = np.zeros(0, dtype=np.intp)
         return z, z
-    d2 = ((ref.un[:, None, :] - cur.un[None, :, :]) ** 2).sum(-1)
-    mask = (d2 < window_px**2) & (np.abs(ref.octave[:, None] - cur.octave[None, :]) <= 1)
-    qi, ti = np.nonzero(mask)
-    return match_pairs(ref.desc, cur.desc, qi, ti, ratio=0.9, max_dist=50)
+    # candidate pairs within the window (k-d trees, not the dense N x N distances), in row-major order
+    pairs = cKDTree(ref.un).sparse_distance_matrix(cKDTree(cur.un), window_px, output_type="ndarray")
+    qi, ti = pairs["i"].astype(np.intp), pairs["j"].astype(np.intp)
+    d2 = ((ref.un[qi] - cur.un[ti]) ** 2).sum(1)
+    keep = (d2 < window_px**2) & (np.abs(ref.octave[qi] - cur.octave[ti]) <= 1)
+    qi, ti = qi[keep], ti[keep]
+    order = np.lexsort((ti, qi))
+    return match_pairs(ref.desc, cur.desc, qi[order], ti[order], ratio=0.9, max_dist=50)
 
 
 def _homography_errors(H: Arr, x1: Arr, x2: Arr) -> tuple[Arr, Arr]:

@@ -67,9 +67,20 @@ def match_windowed(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Feat
     if tree is None or len(uv) == 0:
         return empty, empty
     k = min(k, len(feats))
-    d_px, idx = tree.query(uv, k=k, distance_upper_bound=float(np.max(radius)))
-    d_px = np.asarray(d_px).reshape(len(uv), k)
-    idx = np.asarray(idx).reshape(len(uv), k)
+    r_max = float(np.max(radius))
+    # the nearest few first; only queries whose few all lie in the window ask for all k
+    k0 = min(k, 8)
+    d_px, idx = tree.query(uv, k=k0, distance_upper_bound=r_max)
+    d_px = np.asarray(d_px, dtype=np.float64).reshape(len(uv), k0)
+    idx = np.asarray(idx).reshape(len(uv), k0)
+    if k > k0:
+        more = np.flatnonzero(d_px[:, -1] <= radius)
+        d_px = np.hstack([d_px, np.full((len(uv), k - k0), np.inf)])
+        idx = np.hstack([idx, np.full((len(uv), k - k0), len(feats), dtype=idx.dtype)])
+        if len(more):
+            d2, i2 = tree.query(uv[more], k=k, distance_upper_bound=r_max)
+            d_px[more] = np.asarray(d2).reshape(len(more), k)
+            idx[more] = np.asarray(i2).reshape(len(more), k)
     valid = d_px <= radius[:, None]
     idx_c = np.where(valid, idx, 0)
     if oct_lo is not None and oct_hi is not None:
@@ -77,8 +88,10 @@ def match_windowed(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Feat
         valid &= (o >= oct_lo[:, None]) & (o <= oct_hi[:, None])
     if available is not None:
         valid &= available[idx_c]
-    dist = hamming(desc[:, None, :], feats.desc[idx_c])
-    dist = np.where(valid, dist, 10_000)
+    # descriptor distances of the candidates in the window only
+    vq, vk = np.nonzero(valid)
+    dist = np.full(valid.shape, 10_000, dtype=np.int64)
+    dist[vq, vk] = hamming(desc[vq], feats.desc[idx_c[vq, vk]])
     order = np.argsort(dist, axis=1)
     rows = np.arange(len(uv))
     best = dist[rows, order[:, 0]]

@@ -8,6 +8,7 @@ thresholds of ORB-SLAM apply: 5.991 for 2 degrees of freedom at 95 %.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -80,37 +81,36 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
     inlier = np.ones(n, dtype=bool)
     if n < 4:
         return T, np.zeros(n, dtype=bool)
-    fx, fy = K[0, 0], K[1, 1]
-    delta = np.sqrt(CHI2_2DOF)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    delta2 = CHI2_2DOF
+    u0, v0 = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
+    Ju = np.zeros((n, 6))
+    Jv = np.zeros((n, 6))
     for _round in range(rounds):
         for _ in range(iterations):
             R, t = T[:3, :3], T[:3, 3]
             Xc = X_w @ R.T + t
+            x, y = Xc[:, 0], Xc[:, 1]
             z = np.maximum(Xc[:, 2], 1e-6)
             iz = 1.0 / z
-            u = fx * Xc[:, 0] * iz + K[0, 2]
-            v = fy * Xc[:, 1] * iz + K[1, 2]
-            r = np.stack([u - uv[:, 0], v - uv[:, 1]], axis=1)
-            e2 = (r * r).sum(1) * inv_sigma2
-            e = np.sqrt(e2)
+            ru = fx * x * iz + cx - u0
+            rv = fy * y * iz + cy - v0
+            e2 = (ru * ru + rv * rv) * inv_sigma2
             # Huber IRLS weight on the whitened error; outliers weigh nothing
-            w = np.where(e <= delta, 1.0, delta / np.maximum(e, 1e-12)) * inv_sigma2 * inlier
-            Jp = np.zeros((n, 2, 3))
-            Jp[:, 0, 0] = fx * iz
-            Jp[:, 0, 2] = -fx * Xc[:, 0] * iz * iz
-            Jp[:, 1, 1] = fy * iz
-            Jp[:, 1, 2] = -fy * Xc[:, 1] * iz * iz
-            # dXc/d(rho, phi) = [I, -hat(Xc)]
-            Jx = np.zeros((n, 3, 6))
-            Jx[:, 0, 0] = Jx[:, 1, 1] = Jx[:, 2, 2] = 1.0
-            Jx[:, 0, 4], Jx[:, 0, 5] = Xc[:, 2], -Xc[:, 1]
-            Jx[:, 1, 3], Jx[:, 1, 5] = -Xc[:, 2], Xc[:, 0]
-            Jx[:, 2, 3], Jx[:, 2, 4] = Xc[:, 1], -Xc[:, 0]
-            J = Jp @ Jx  # (n, 2, 6)
-            J2 = J.reshape(2 * n, 6)
-            wJ = J2 * np.repeat(w, 2)[:, None]
-            H = wJ.T @ J2
-            g = wJ.T @ r.reshape(2 * n)
+            w = inv_sigma2 * inlier
+            big = e2 > delta2
+            w[big] *= np.sqrt(delta2 / e2[big])
+            # rows of J = J_pi(X_c) @ [I | -hat(X_c)], in closed form
+            a = fx * iz
+            c = -a * x * iz
+            d = fy * iz
+            e = -d * y * iz
+            Ju[:, 0], Ju[:, 2], Ju[:, 3], Ju[:, 4], Ju[:, 5] = a, c, c * y, a * z - c * x, -a * y
+            Jv[:, 1], Jv[:, 2], Jv[:, 3], Jv[:, 4], Jv[:, 5] = d, e, e * y - d * z, -e * x, d * x
+            wu = Ju * w[:, None]
+            wv = Jv * w[:, None]
+            H = wu.T @ Ju + wv.T @ Jv
+            g = wu.T @ ru + wv.T @ rv
             try:
                 dx = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
             except np.linalg.LinAlgError:
@@ -122,9 +122,11 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
                 break
         uvp, z = project_points(T, X_w, K)
         e2 = ((uvp - uv) ** 2).sum(1) * inv_sigma2
-        inlier = (e2 < CHI2_2DOF) & (z > 0)
+        previous, inlier = inlier, (e2 < CHI2_2DOF) & (z > 0)
         if inlier.sum() < 6:
             break
+        if np.array_equal(inlier, previous):
+            break  # the same inliers again: another round would start where this one converged
     return orthonormalize(T), inlier
 
 
@@ -232,6 +234,43 @@ def _huber(e2: Arr, delta: float) -> tuple[Arr, Arr]:
     return cost, w
 
 
+def _obs_residuals(P: Arr, X: Arr, okf: NDArray[np.intp], opt: NDArray[np.intp], uv: Arr, isg: Arr,
+                   K: Arr) -> tuple[Arr, Arr]:
+    """Whitened residuals (m, 2) and camera-frame points (m, 3) of the observations."""
+    R = P[okf, :3, :3]
+    Xc = (R @ X[opt][:, :, None])[:, :, 0] + P[okf, :3, 3]
+    z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+    r = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2] - uv[:, 0], K[1, 1] * Xc[:, 1] / z + K[1, 2] - uv[:, 1]], 1)
+    return r * isg[:, None], Xc
+
+
+def _obs_jacobians(P: Arr, Xc: Arr, okf: NDArray[np.intp], isg: Arr, K: Arr) -> tuple[Arr, Arr]:
+    """The observations' whitened Jacobians in closed form: pose ``J_c`` (m, 2, 6; left update
+    ``[rho | phi]``) and point ``J_p`` (m, 2, 3), at the camera-frame points ``Xc``."""
+    R = P[okf, :3, :3]
+    x, y = Xc[:, 0], Xc[:, 1]
+    z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+    iz = 1.0 / z
+    # whitened d(pi)/d(Xc) = [[a, 0, c], [0, d, e]]; d(Xc)/d(rho, phi) = [I | -hat(Xc)]
+    a = K[0, 0] * iz * isg
+    c = -a * x * iz
+    d = K[1, 1] * iz * isg
+    e = -d * y * iz
+    Jc = np.empty((len(okf), 2, 6))
+    Jc[:, 0, 0], Jc[:, 0, 1], Jc[:, 0, 2] = a, 0.0, c
+    Jc[:, 0, 3], Jc[:, 0, 4], Jc[:, 0, 5] = c * y, a * z - c * x, -a * y
+    Jc[:, 1, 0], Jc[:, 1, 1], Jc[:, 1, 2] = 0.0, d, e
+    Jc[:, 1, 3], Jc[:, 1, 4], Jc[:, 1, 5] = e * y - d * z, -e * x, d * x
+    Jp = np.empty((len(okf), 2, 3))
+    Jp[:, 0] = a[:, None] * R[:, 0] + c[:, None] * R[:, 2]
+    Jp[:, 1] = d[:, None] * R[:, 1] + e[:, None] * R[:, 2]
+    return Jc, Jp
+
+
+#: above this many entries (6 x free keyframes by 3 x points) the pose-point block W is kept sparse
+DENSE_W_MAX = 4_000_000
+
+
 def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                    should_stop: object = None) -> tuple[Arr, Arr, NDArray[np.bool_]]:
     """Levenberg-Marquardt over free poses and points, points eliminated by the Schur complement.
@@ -241,7 +280,10 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
     ``J_p = J_pi R`` (point).  Normal equations ``[U W; W^T V] [dc; dp] = -[g_c; g_p]`` are reduced
     to ``(U - W V^-1 W^T) dc = -g_c + W V^-1 g_p`` (dense, 6 x free keyframes), then
     ``dp = V^-1 (-g_p - W^T dc)``.  Huber weights (delta = sqrt(5.991)) are refreshed every iteration.
-    Same inputs and outputs as :func:`solve_local_ba_scipy`.
+
+    The heavy products are few and large (BLAS on the (6 free keyframes x 3 points) block ``W``, dense
+    unless it passes :data:`DENSE_W_MAX` entries, then scipy sparse), so the solver spends little time
+    holding the GIL.  Same inputs and outputs as :func:`solve_local_ba_scipy`.
     """
     poses = prob.poses.copy()
     pts = prob.points.copy()
@@ -251,80 +293,75 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
     slot[free] = np.arange(len(free))
     nf = len(free)
     okf, opt = prob.obs_kf, prob.obs_pt
+    m = len(okf)
     s_obs = slot[okf]
-    has_c = s_obs >= 0
     isg = prob.inv_sigma
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     delta = float(np.sqrt(CHI2_2DOF))
 
-    # observation pairs that share a point, both with free poses (blocks of the reduced system)
-    oc = np.flatnonzero(has_c)
-    order = oc[np.argsort(opt[oc], kind="stable")]
-    pt_sorted = opt[order]
-    counts = np.bincount(pt_sorted, minlength=n_pt)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    reps = counts[pt_sorted]
-    pa = np.repeat(order, reps)
-    offs = np.arange(len(pa)) - np.repeat(np.cumsum(reps) - reps, reps)
-    pb = order[np.repeat(starts[pt_sorted], reps) + offs]
+    # observations of free keyframes, sorted by keyframe: each keyframe's rows are one slice
+    hc = np.flatnonzero(s_obs >= 0)
+    hc = hc[np.argsort(s_obs[hc], kind="stable")]
+    s_hc, p_hc = s_obs[hc], opt[hc]
+    bounds = np.searchsorted(s_hc, np.arange(nf + 1))
+    sum_by_point = csr_matrix((np.ones(m), (opt, np.arange(m))), shape=(n_pt, m))
+    # where each observation's 6 x 3 block of W sits in the (6 nf, 3 n_pt) matrix
+    w_rows = (6 * s_hc[:, None, None] + np.arange(6)[None, :, None]) + np.zeros((1, 1, 3), np.intp)
+    w_cols = (3 * p_hc[:, None, None] + np.arange(3)[None, None, :]) + np.zeros((1, 6, 1), np.intp)
+    w_rows, w_cols = w_rows.ravel(), w_cols.ravel()
+    dense = 18 * nf * n_pt <= DENSE_W_MAX
+    blk = np.arange(nf)
 
-    def residual(P: Arr, X: Arr) -> tuple[Arr, Arr]:
-        R = P[okf, :3, :3]
-        Xc = np.einsum("mij,mj->mi", R, X[opt]) + P[okf, :3, 3]
-        z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
-        r = np.stack([fx * Xc[:, 0] / z + cx - prob.uv[:, 0], fy * Xc[:, 1] / z + cy - prob.uv[:, 1]], 1)
-        return r * isg[:, None], Xc
+    def as_matrix(blocks: Arr) -> Any:
+        if dense:
+            M = np.zeros((6 * nf, 3 * n_pt))
+            M[w_rows, w_cols] = blocks.ravel()
+            return M
+        return csr_matrix((blocks.ravel(), (w_rows, w_cols)), shape=(6 * nf, 3 * n_pt))
 
     def total_cost(r: Arr) -> float:
         return float(_huber((r * r).sum(1), delta)[0].sum())
 
-    r, Xc = residual(poses, pts)
+    r, Xc = _obs_residuals(poses, pts, okf, opt, prob.uv, isg, K)
     cost = total_cost(r)
     lam = 1e-3
     for _ in range(max_iterations):
         if callable(should_stop) and should_stop():
             break
+        Jc, Jp = _obs_jacobians(poses, Xc, okf, isg, K)
         w = _huber((r * r).sum(1), delta)[1]
-        z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
-        iz = 1.0 / z
-        Jpi = np.zeros((len(r), 2, 3))
-        Jpi[:, 0, 0] = fx * iz
-        Jpi[:, 0, 2] = -fx * Xc[:, 0] * iz * iz
-        Jpi[:, 1, 1] = fy * iz
-        Jpi[:, 1, 2] = -fy * Xc[:, 1] * iz * iz
-        Jpi *= isg[:, None, None]
-        Jx = np.zeros((len(r), 3, 6))
-        Jx[:, 0, 0] = Jx[:, 1, 1] = Jx[:, 2, 2] = 1.0
-        Jx[:, 0, 4], Jx[:, 0, 5] = Xc[:, 2], -Xc[:, 1]
-        Jx[:, 1, 3], Jx[:, 1, 5] = -Xc[:, 2], Xc[:, 0]
-        Jx[:, 2, 3], Jx[:, 2, 4] = Xc[:, 1], -Xc[:, 0]
-        Jc = Jpi @ Jx  # (m, 2, 6)
-        Jp = Jpi @ poses[okf, :3, :3]  # (m, 2, 3)
-        wJcT = (Jc * w[:, None, None]).transpose(0, 2, 1)  # (m, 6, 2)
-        wJpT = (Jp * w[:, None, None]).transpose(0, 2, 1)  # (m, 3, 2)
-        hc = np.flatnonzero(has_c)
-        U = _segment_sum(s_obs[hc], (wJcT[hc] @ Jc[hc]).reshape(len(hc), 36), nf).reshape(nf, 6, 6)
-        gc = _segment_sum(s_obs[hc], (wJcT[hc] @ r[hc, :, None])[:, :, 0], nf)
-        V = _segment_sum(opt, (wJpT @ Jp).reshape(len(r), 9), n_pt).reshape(n_pt, 3, 3)
-        gp = _segment_sum(opt, (wJpT @ r[:, :, None])[:, :, 0], n_pt)
-        W = wJcT @ Jp  # (m, 6, 3), rows without a free pose unused
+        wJc = Jc * w[:, None, None]
+        wJp = Jp * w[:, None, None]
+        U = np.zeros((nf, 6, 6))
+        gc = np.zeros((nf, 6))
+        for s_i in range(nf):
+            rows = hc[bounds[s_i]: bounds[s_i + 1]]
+            A, wA = Jc[rows].reshape(-1, 6), wJc[rows].reshape(-1, 6)
+            U[s_i] = wA.T @ A
+            gc[s_i] = wA.T @ r[rows].reshape(-1)
+        wJpT = wJp.transpose(0, 2, 1)
+        V = np.asarray(sum_by_point @ (wJpT @ Jp).reshape(m, 9)).reshape(n_pt, 3, 3)
+        gp = np.asarray(sum_by_point @ (wJpT @ r[:, :, None])[:, :, 0])
+        W_obs = wJc[hc].transpose(0, 2, 1) @ Jp[hc]  # (m_c, 6, 3)
+        Wm: Any = as_matrix(W_obs) if nf else None
         while True:
             Vd = V + (lam * np.einsum("nii->ni", V) + 1e-9)[:, :, None] * np.eye(3)
             Vinv = np.linalg.inv(Vd)
             if nf:
-                Ud = U + (lam * np.einsum("nii->ni", U) + 1e-9)[:, :, None] * np.eye(6)
-                Y = W @ Vinv[opt]  # (m, 6, 3)
-                blocks = (Y[pa] @ W[pb].transpose(0, 2, 1)).reshape(len(pa), 36)
-                S = -_segment_sum(s_obs[pa] * nf + s_obs[pb], blocks, nf * nf).reshape(nf, nf, 6, 6)
-                S[np.arange(nf), np.arange(nf)] += Ud
-                b = -gc + _segment_sum(s_obs[hc], (Y[hc] @ gp[opt[hc], :, None])[:, :, 0], nf)
-                S2 = S.transpose(0, 2, 1, 3).reshape(6 * nf, 6 * nf)
+                if dense:  # W V^-1, point by point: (n_pt, 6 nf, 3) @ (n_pt, 3, 3)
+                    Wp = Wm.reshape(6 * nf, n_pt, 3).transpose(1, 0, 2)
+                    Ym = (Wp @ Vinv).transpose(1, 0, 2).reshape(6 * nf, 3 * n_pt)
+                else:
+                    Ym = as_matrix(W_obs @ Vinv[p_hc])
+                WVW = Ym @ Wm.T
+                S = -(WVW if dense else WVW.toarray())
+                S4 = S.reshape(nf, 6, nf, 6)
+                S4[blk, :, blk, :] += U + (lam * np.einsum("nii->ni", U) + 1e-9)[:, :, None] * np.eye(6)
+                b = -gc.ravel() + Ym @ gp.ravel()
                 try:
-                    dc = np.linalg.solve(S2, b.ravel()).reshape(nf, 6)
+                    dc = np.linalg.solve(S, b).reshape(nf, 6)
                 except np.linalg.LinAlgError:
                     dc = np.zeros((nf, 6))
-                WtDc = (W[hc].transpose(0, 2, 1) @ dc[s_obs[hc], :, None])[:, :, 0]
-                rhs = -gp - _segment_sum(opt[hc], WtDc, n_pt)
+                rhs = -gp - (Wm.T @ dc.ravel()).reshape(n_pt, 3)
             else:
                 dc = np.zeros((0, 6))
                 rhs = -gp
@@ -335,7 +372,7 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                 new_poses[k, :3, :3] = dR @ poses[k, :3, :3]
                 new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + dc[s_i, :3]
             new_pts = pts + dp
-            r_new, Xc_new = residual(new_poses, new_pts)
+            r_new, Xc_new = _obs_residuals(new_poses, new_pts, okf, opt, prob.uv, isg, K)
             c_new = total_cost(r_new)
             if np.isfinite(c_new) and c_new < cost:
                 converged = (cost - c_new) < 1e-6 * cost
