@@ -71,7 +71,7 @@ nodes:
           velocity_std_m_s: 0.05       # m/s, one sigma (the messages claim 0.03: covariance 1e-3)
           use_record_covariance: false # use velocity_std_m_s above
           gate_probability: 1          # no gate, as robot_localization (its rejection thresholds are off
-                                       # by default); a 0.9999 gate drops 28 of 3952 here (ends 0.20 m off)
+                                       # by default); a 0.9999 gate drops 28 of 3952 here (ends 0.22 m off)
           max_consecutive_rejections: 20  # then one ungated update
           timeout_s: 0.5               # predict only after 0.5 s without odometry
 output:
