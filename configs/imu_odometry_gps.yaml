@@ -57,11 +57,13 @@ nodes:
         mode: gps_track                # start once the GPS has moved min_track_m: position, velocity and
                                        # heading from the fixes (the Husky is rolling from the first second)
         gps_source: gps_fix            # the GPS port below
-        min_track_m: 8.0               # m between the two fixes (1 m fix noise: about 7 deg of heading)
+        min_track_m: 2.0               # m between the two fixes: the first pose 3.35 s after the first fix
+                                       # (8 m: 9.75 s, the same track); 1 m fix noise leaves the heading to
+                                       # the filter
         position_std_m: 1.0            # initial position sigma, m (one fix)
         velocity_std_m_s: 0.3          # initial velocity sigma, m/s
         tilt_std_rad: 0.02             # initial roll/pitch sigma, rad
-        yaw_std_rad: 0.2               # initial yaw sigma, rad (heading of an 8 m GPS chord)
+        yaw_std_rad: 0.7               # initial yaw sigma, rad (heading of a 2 m GPS chord)
         accel_bias_std_m_s2: 0.2       # initial accelerometer-bias sigma, m/s^2
         gyro_bias_std_rad_s: 0.01      # initial gyro-bias sigma, rad/s
       zupt:

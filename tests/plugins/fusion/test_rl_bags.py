@@ -54,8 +54,8 @@ def test_husky_with_gps_follows_the_fixes(shared_data: Callable[[str], Path], co
     noise) in their own ENU frame, with no alignment; without the GPS the same bag's track is 21 m RMS
     off even after one.  (Without wheels the track follows the fixes more closely: nothing holds it.)"""
     r = experiment.compare(shared_data("robot_localization_bags") / "test1.bag", CONFIGS / config)
-    assert r.n_fixes > 950
+    assert r.n_fixes > 970
     assert r.rmse_raw_m < rmse_m, r
     assert abs(r.yaw_deg) < 3.0, r  # the filter's heading agrees with the GPS track's
-    assert r.counters["gps_fix_accepted"] == r.n_fixes
-    assert r.start_delay_s < 15.0  # gps_track waits for 8 m of GPS track
+    assert r.counters.get("gps_fix_rejected", 0) == 0 and r.counters["gps_fix_accepted"] >= r.n_fixes
+    assert r.start_delay_s < 5.0  # gps_track waits for 2 m of GPS track
