@@ -25,6 +25,7 @@ __all__ = [
     "PositionMeasurement",
     "VelocityMeasurement",
     "VisualPoseMeasurement",
+    "VisualVelocityMeasurement",
     "pose_of",
 ]
 
@@ -231,3 +232,38 @@ class VisualPoseMeasurement(PoseMeasurement):
         H[0:3] *= s
         H[0:3, self._is] = q
         return self._rows(H)
+
+
+class VisualVelocityMeasurement:
+    """A monocular tracker's velocity in its own map, in *visual units* per second (e.g. fitted to its
+    recent positions): ``z = s R_wvᵀ v`` with ``s`` the ``scale`` block and ``R_wv`` the map's rotation.
+
+    Unlike a zero-velocity update it needs no decision on the metric speed: a still tracker says
+    ``z ≈ 0`` whatever the scale, and a slow one says how slow in its own units.
+    """
+
+    def __init__(self, layout: StateLayout, map_block: str = "vmap0") -> None:
+        self.dim = 3
+        self._iv = layout.slice("v").start
+        self._is = layout.slice("scale").start
+        self._im = layout.slice(map_block).start
+        self.map_block = map_block
+        self._n = layout.size
+
+    def predict(self, x: State) -> F:
+        vals = x.values
+        return float(vals["scale"][0]) * (vals[self.map_block][1].T @ vals["v"])
+
+    def residual(self, z: F, z_hat: F) -> F:
+        return np.asarray(z, dtype=float) - z_hat
+
+    def jacobian(self, x: State) -> F:
+        vals = x.values
+        s = float(vals["scale"][0])
+        Rt = vals[self.map_block][1].T
+        u = Rt @ vals["v"]
+        H = np.zeros((3, self._n))
+        H[:, self._iv:self._iv + 3] = s * Rt
+        H[:, self._is] = u
+        H[:, self._im + 3:self._im + 6] = s * skew(u)  # R_wv ⊞ δ = R_wv Exp(δ): (R Exp δ)ᵀ v ≈ Rᵀv + [Rᵀv]× δ
+        return H

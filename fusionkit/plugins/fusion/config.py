@@ -118,6 +118,13 @@ class InitConfig(StrictModel):
     visual_still_window_s: float = Field(1.0, gt=0, description="Visual maps: if the tracker's velocity fitted "
                                          "over this window, s, is below 3 sigma of its noise, the body is taken "
                                          "as still (a zero-velocity update, whatever the scale)")
+    visual_still_model: Literal["zupt", "velocity"] = Field("zupt", description="How a still tracker (see "
+                                                            "visual_still_window_s) is fused: zupt: a zero-velocity "
+                                                            "update with zupt.velocity_std_m_s, m/s; velocity: the "
+                                                            "fitted tracker velocity itself, visual units/s with its "
+                                                            "fitted sigma, through the scale and the map's rotation "
+                                                            "(no metric speed is assumed, so a slow start taken for "
+                                                            "stillness does not pin the velocity to 0)")
     scale_baseline_m: float | None = Field(None, gt=0, description="Visual maps that start while moving (a "
                                            "tracker initialises on parallax): wait until the body has moved "
                                            "this far since the map's first pose, m, take the first scale as "

@@ -19,6 +19,7 @@ from fusionkit.core.filters.measurements import (
     PositionMeasurement,
     VelocityMeasurement,
     VisualPoseMeasurement,
+    VisualVelocityMeasurement,
 )
 from fusionkit.core.mapstore import MapSession, MapTie, load_session, save_session
 from fusionkit.core.node import NodeContext
@@ -598,8 +599,13 @@ class FusionEkf:
             # the fitted velocity is that of the window's middle: apply it there (lag buffer and replay),
             # so that the start of a motion is not taken for stillness
             t_mid = win[0][0] + round(float(t.mean()) * 1e9)
-            Rz = np.eye(3) * self.c.zupt.velocity_std_m_s**2
-            res = self.engine.measure(t_mid, Measurement("visual_still", self._zupt_model, np.zeros(3), Rz, None))
+            if self.c.init.visual_still_model == "velocity":  # the fitted velocity, visual units/s
+                m = Measurement("visual_still", VisualVelocityMeasurement(self.layout, vm.block), v,
+                                np.eye(3) * sigma_v**2, None)
+            else:
+                m = Measurement("visual_still", self._zupt_model, np.zeros(3),
+                                np.eye(3) * self.c.zupt.velocity_std_m_s**2, None)
+            res = self.engine.measure(t_mid, m)
             self.ctx.count("visual_still_updates" if res != "too_old" else "visual_still_too_old")
 
     def _baseline_scale(self, frame_id: str, T: F, z_p: F) -> float | None:

@@ -15,6 +15,7 @@ from fusionkit.core.filters.measurements import (
     PositionMeasurement,
     VelocityMeasurement,
     VisualPoseMeasurement,
+    VisualVelocityMeasurement,
 )
 from fusionkit.core.frames import exp_so3
 from fusionkit.core.state import Block, State, StateLayout, imu_state_layout
@@ -122,6 +123,7 @@ def test_measurement_jacobians_match_central_differences() -> None:
         PoseMeasurement(lay, T_imu_sensor=T, map_block="vmap0"),
         VisualPoseMeasurement(lay, T_imu_sensor=T),
         VisualPoseMeasurement(lay, ("x", "y", "z"), T_imu_sensor=T),
+        VisualVelocityMeasurement(lay),
     ]
     for m in models:
         H = m.jacobian(x)

@@ -23,10 +23,20 @@ STILL_S = 1.0  #: visual stillness window, s
 GYRO_N = 1.6968e-4  #: EuRoC imu0/sensor.yaml
 SIGMA: list[float] = []  #: sqrt(P) of the scale after each visual update (diagnostics)
 AVG_N = 10  #: IMU moving average, samples
-ACC_N = 0.02  #: accelerometer white noise used by the filter, m/s^2/sqrt(Hz)
+#: accelerometer white noise used by the filter, m/s^2/sqrt(Hz): the rotors shake the IMU (accel-norm std 0.3
+#: m/s^2 on the ground, 1.4-2.2 in flight, at 200 Hz, far above the datasheet's 2e-3), but the shaking
+#: integrates away: the IMU's velocity increments against the OpenVINS truth (its biases removed) differ by
+#: 0.010 m/s^2/sqrt(Hz) over 1 s windows and 0.005 over 5 s (truth errors included), so 0.005
+ACC_N = 0.005
 BASELINE_M: float | None = None  #: init.scale_baseline_m (None: tie the map at its first pose)
 SCALE_RW = 1e-4  #: scale random walk, (visual units per metre)/sqrt(s)
 SCALE = 0.37  #: visual units per metre of the stand-in tracker
+ACC_RW = 3.0e-3  #: accelerometer bias random walk used by the filter, m/s^3/sqrt(Hz)
+ITER = 1  #: EKF iterations per update (1: plain EKF)
+S0 = 1.0  #: initial scale, visual units per metre
+S0_STD = 1.0  #: its sigma
+STILL_MODEL = "velocity"  #: init.visual_still_model ("zupt": the older zero-velocity update)
+ROT_STD = 0.01  #: rotation sigma given to the filter for the visual poses, rad (the noise added)
 
 
 @dataclass
@@ -51,17 +61,15 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
     rng = np.random.default_rng(seed)
     cfg = FusionConfig.model_validate({
         "filter": filter_kind,
-        # EuRoC imu0/sensor.yaml noise figures, except the accelerometer's white noise: the rotors shake
-        # the IMU (accel-norm std 0.3 m/s^2 on the ground, 1.4-2.2 in flight, at 200 Hz), far above the
-        # datasheet's 2e-3 m/s^2/sqrt(Hz)
+        # EuRoC imu0/sensor.yaml noise figures, except the accelerometer's white noise (see ACC_N)
         "accel_noise_density": ACC_N, "gyro_noise_density": GYRO_N,
-        "accel_random_walk": 3.0e-3, "gyro_random_walk": 1.9393e-5,
+        "accel_random_walk": ACC_RW, "gyro_random_walk": 1.9393e-5,
         "max_visual_maps": 1, "imu_average_samples": AVG_N, "scale_random_walk": SCALE_RW,
         "init": {"mode": "static", "static_samples": 200, "visual_still_window_s": STILL_S,
-                 "scale": 1.0, "scale_std": 1.0, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01,
-                 "scale_baseline_m": BASELINE_M},
+                 "scale": S0, "scale_std": S0_STD, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01,
+                 "scale_baseline_m": BASELINE_M, "visual_still_model": STILL_MODEL},
         "sources": {"pose_vis": {"model": "visual_pose", "measures": MEASURES,
-                                 "position_std_m": 0.01, "rotation_std_rad": 0.03}},
+                                 "position_std_m": 0.01, "rotation_std_rad": ROT_STD}},
     })
     out: list[tuple[str, Record]] = []
     ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)))
@@ -89,6 +97,8 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
                 SIGMA.append(float(np.sqrt(node.engine.flt.P[15, 15])))
             i_vis += 1
         node.process("imu", ImuSample(t, row[1:4].copy(), row[4:7].copy()))
+        if node.engine is not None and ITER > 1:
+            node.engine.flt.iterations = ITER  # type: ignore[attr-defined]
     node.close()
     ts, sc = np.array(t_s), np.array(scale)
     bad = np.nonzero(np.abs(sc / SCALE - 1.0) > 0.01)[0]

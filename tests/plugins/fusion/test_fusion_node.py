@@ -139,6 +139,31 @@ def test_visual_scale_on_simulated_walk() -> None:
     assert ctx.counters["visual_maps"] == 1
 
 
+@pytest.mark.parametrize("still_model", ["zupt", "velocity"])
+def test_still_tracker_keeps_velocity_near_zero_and_leaves_the_scale(still_model: str) -> None:
+    """A still tracker (1 cm noise) over a noisy still IMU: visual stillness is detected and fused, the
+    velocity stays near 0, and the scale (unobservable while still) is not pulled towards 0 by the IMU's
+    drift.  (Its sigma does shrink, to 0.28 with zupt and 0.12 with velocity here: a first-order EKF takes
+    scale information from the noise in the estimated position.)"""
+    node, _, ctx = _node(
+        {"pose_vis": {"model": "visual_pose", "measures": ["x", "y", "z", "roll", "pitch", "yaw"],
+                      "position_std_m": 0.01}},
+        max_visual_maps=1, zupt={"enabled": False}, accel_noise_density=0.02,
+        init={"static_samples": 200, "scale": 1.0, "scale_std": 1.0, "visual_still_model": still_model})
+    rng = np.random.default_rng(3)
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    for i in range(200 * 5):
+        tn = i * 5_000_000
+        if i % 10 == 0 and i:
+            node.process("pose_vis", PoseEstimate(tn, rng.normal(scale=0.01, size=3), q, "vm", "imu"))
+        node.process("imu", ImuSample(tn, rng.normal(scale=0.003, size=3), G + rng.normal(scale=0.05, size=3)))
+    assert node.engine is not None
+    x = node.engine.flt.x
+    assert ctx.counters["visual_still_updates"] > 20
+    assert float(np.linalg.norm(x["v"])) < 0.03
+    assert abs(float(x["scale"][0]) - 1.0) < 0.3
+
+
 def test_ukf_node_matches_ekf_node_on_a_short_walk() -> None:
     """The same records through filter: ekf and filter: ukf end close together."""
     mo = helmet_walk(4.0, still_s=1.0)
