@@ -1,7 +1,8 @@
 """Tracking-thread time per frame of ``orb_tracker`` against bare ORB extraction, on the simulated room.
 
 Data: the simulator's textured room (752 x 480, EuRoC cam0 model with radial-tangential distortion,
-20 Hz), a walk of ``--frames`` frames starting 3 s in; frames are rendered once, before any timing.
+20 Hz), a walk of ``--frames`` frames starting 3 s in; frames are rendered once into ``--cache``
+(``benchmarks/orb_room_frames.py``; later runs read them back) and held in memory before any timing.
 
 Side by side, in the same run, on the same frames, alternating passes (``--repeats``):
 
@@ -12,9 +13,10 @@ Side by side, in the same run, on the same frames, alternating passes (``--repea
 Per-frame figures are medians and 95th percentiles over all frames of all passes, by wall time and by
 the calling thread's CPU time (``time.thread_time``: the tracking thread only, not the mapping thread;
 on a shared, loaded machine it is what a free core would give).  Ratio = tracker / bare ORB.
-The local mapping's time per keyframe and its busy fraction of the 20 Hz input span are printed too
-(busy < 1: it keeps up with the camera).  Peak resident memory of the process is reported (short run;
-the issue's 10-minute figure is not measured here).
+The local mapping's time per keyframe and its busy fraction of the 20 Hz input span are printed too,
+by its thread's wall time and by its thread's CPU time (busy < 1: it keeps up with the camera).
+Peak resident memory of the process is reported (short run; the 10-minute figure is
+``benchmarks/bench_orb_memory.py``).
 
 Run: ``.venv/bin/python benchmarks/bench_orb.py [--frames 80] [--repeats 2] [--features 1000]``.
 OpenCV is limited to one thread for both.
@@ -30,7 +32,10 @@ import argparse
 import os
 import resource
 import statistics
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
@@ -49,9 +54,11 @@ def main() -> None:
     ap.add_argument("--features", type=int, default=1000, help="ORB features per frame (both)")
     ap.add_argument("--pattern", default="circle_in", help="simulator walking pattern")
     ap.add_argument("--accuracy", action="store_true", help="print the accuracy figures instead")
+    ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "fusionkit_orb_room"),
+                    help="folder for the rendered frames")
     args = ap.parse_args()
     if args.accuracy:
-        accuracy()
+        accuracy(args.cache)
         return
 
     import cv2
@@ -59,18 +66,20 @@ def main() -> None:
     from fusionkit.plugins.orb_tracker.camera import CameraModel
     from fusionkit.plugins.orb_tracker.config import OrbTrackerConfig
     from fusionkit.plugins.orb_tracker.tracking import Tracker
-    from fusionkit.sim import simulate
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from orb_room_frames import walk
 
     cv2.setNumThreads(1)
-    rec = simulate("room", args.pattern, seconds=3.0 + args.frames / 20.0 + 1.0, seed=0, still_s=3.0,
-                   **{"lidar.enabled": False})
     first = 60
+    w = walk(args.pattern, 3.0 + args.frames / 20.0 + 1.0, args.cache, start=first, stop=first + args.frames)
     idx = list(range(first, first + args.frames))
-    frames = [rec.image(i) for i in idx]
-    t_ns = [int(rec.camera_t_ns[i]) for i in idx]
-    cam = CameraModel.from_calibration(rec.calibration().cameras["cam0"])
-    cfg = OrbTrackerConfig(camera=cam.config(), n_features=args.features, mapping="thread",  # type: ignore[arg-type]
-                           mapping_max_lag_keyframes=1)
+    frames = [w.image(i) for i in idx]
+    t_ns = [int(w.t_ns[i]) for i in idx]
+    cfg = OrbTrackerConfig.model_validate({"camera": w.camera, "n_features": args.features, "mapping": "thread",
+                                           "mapping_max_lag_keyframes": 1})
+    cam = CameraModel.from_config(cfg.camera)
+    assert cam is not None
     orb = cv2.ORB_create(nfeatures=args.features)
 
     base_wall: list[float] = []
@@ -82,6 +91,7 @@ def main() -> None:
     mapping: list[tuple[str, float]] = []
     states: list[str] = []
     n_kf = []
+    mapping_cpu = 0.0
     for _ in range(args.repeats):
         for f in frames:
             t0, c0 = time.perf_counter(), time.thread_time()
@@ -100,10 +110,15 @@ def main() -> None:
                 ours_ok_wall.append(dw)
                 ours_ok_cpu.append(dc)
             states.append(state)
+        th = tracker.mapper._thread
+        if th is not None and th.ident is not None:
+            tracker.mapper.wait_idle()
+            mapping_cpu += time.clock_gettime(time.pthread_getcpuclockid(th.ident))
         tracker.close()
         n_kf.append(tracker.counters.get("keyframes", 0))
     per_kf: dict[int, float] = {}
-    busy = sum(d for _, d in mapping)
+    cycles = [d for name, d in mapping if name == "cycle"]  # one per mapped keyframe, all its steps
+    busy = sum(cycles) if cycles else sum(d for _, d in mapping)
     n_map = sum(1 for name, _ in mapping if name == "keyframe_insertion")
     span_s = args.repeats * args.frames / 20.0
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -128,7 +143,9 @@ def main() -> None:
           f"keyframes per pass {n_kf}")
     if n_map:
         print(f"  local mapping: {n_map} keyframes mapped, {1e3 * busy / n_map:.0f} ms per keyframe (wall, "
-              f"shares the GIL), busy {busy / span_s:.2f} of the {span_s:.1f} s the input spans at 20 Hz")
+              f"shares the GIL), {1e3 * mapping_cpu / n_map:.0f} ms (its thread's CPU); busy "
+              f"{busy / span_s:.2f} (wall) and {mapping_cpu / span_s:.2f} (CPU) of the {span_s:.1f} s the input "
+              f"spans at 20 Hz")
     print(f"  peak resident memory of this process: {peak_mb:.0f} MB (short run, renderer included)")
 
 
@@ -164,13 +181,15 @@ def _ate(poses: list, truth: dict) -> str:  # type: ignore[type-arg]
             f"{after.count('ok')}/{len(after)} ok")
 
 
-def accuracy() -> None:
+def accuracy(cache: str) -> None:
     from pathlib import Path
 
     from fusionkit.plugins.kitti.config import KittiConfig
     from fusionkit.plugins.kitti.reader import KittiReader
     from fusionkit.plugins.orb_tracker.camera import CameraModel
-    from fusionkit.sim import simulate
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from orb_room_frames import walk
 
     root = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "kitti06_mono_51frames"
     if root.is_dir():
@@ -188,13 +207,11 @@ def accuracy() -> None:
     from fusionkit.core.types import CameraFrame
 
     for pattern, n in (("circle_in", 80), ("circle_in", 120), ("square_cw", 120)):
-        rec = simulate("room", pattern, seconds=3.0 + n / 20.0 + 1.0, seed=0, still_s=3.0,
-                       **{"lidar.enabled": False})
+        w = walk(pattern, 3.0 + n / 20.0 + 1.0, cache, start=60, stop=60 + n, log=False)
         idx = range(60, 60 + n)
-        frames = [CameraFrame(int(rec.camera_t_ns[i]), "cam0", rec.image(i)) for i in idx]
-        truth = {f.t_ns: rec.T_world_cam(f.t_ns)[:3, 3] for f in frames}
-        cam = CameraModel.from_calibration(rec.calibration().cameras["cam0"]).config()
-        poses, counters = _track(frames, cam, mapping="inline", n_features=1000)
+        frames = [CameraFrame(int(w.t_ns[i]), "cam0", w.image(i)) for i in idx]
+        truth = {int(w.t_ns[i]): w.T_world_cam[i][:3, 3] for i in idx}
+        poses, counters = _track(frames, w.camera, mapping="inline", n_features=1000)
         print(f"sim room {pattern:9s} {n} frames, inline, 1000 features: {_ate(poses, truth)}; "
               f"keyframes {counters.get('keyframes')}")
 
