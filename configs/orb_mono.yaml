@@ -48,8 +48,17 @@ nodes:
       ba_iterations: 15                # Levenberg-Marquardt iterations per local BA
       triangulation_neighbours: 12     # covisible keyframes searched for new map points (wider baselines:
                                        # 6 let the scale collapse in fast turns of the room walk)
+      keyframe_culling: true           # drop keyframes whose points are 90 % seen by 3 others (ORB-SLAM's rule)
+      keyframe_culling_ratio: 0.9
+      vocabulary: null                 # bag-of-words vocabulary .npz (null: the one shipped with fusionkit)
+      loop_closing: true               # place recognition, Sim3 check, Sim3 pose graph, in the back end
+      loop_min_consistency: 3          # consecutive keyframes that must agree on a place before it is tried
+      loop_min_matches: 40             # map-point matches a verified loop needs
+      mode: slam                       # 'localization': track a loaded map (map_load) without changing it
+      map_load: null                   # start from a saved map (.npz, format in orb_tracker/README.md)
+      map_save: null                   # write the map here when the run ends (e.g. runs/orb_mono/map.npz)
       recently_lost_frames: 10         # after a loss, first try the motion model carried over the lost frames
-      relocalize: true                 # PnP RANSAC against the map after a loss
+      relocalize: true                 # after a loss: bag-of-words candidates, then PnP RANSAC
       reset_after_lost_frames: 30      # lost this long with a map of <= 5 keyframes: start again
       reset_max_keyframes: 5
       prior_weight: full               # how a prior (if wired) shapes the motion model

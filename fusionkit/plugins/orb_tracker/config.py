@@ -82,6 +82,31 @@ class OrbTrackerConfig(StrictModel):
     ba_window: int = Field(12, ge=2, description="Keyframes optimized by local bundle adjustment")
     ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
     triangulation_neighbours: int = Field(12, ge=1, description="Covisible keyframes searched for new map points")
+    keyframe_culling: bool = Field(True, description="Take out keyframes whose map points are at least "
+                                                     "`keyframe_culling_ratio` seen by 3 other keyframes at a "
+                                                     "similar scale (ORB-SLAM's rule)")
+    keyframe_culling_ratio: float = Field(0.9, gt=0, le=1, description="Redundant-point fraction that culls a "
+                                                                     "keyframe (fraction)")
+    # --- place recognition and loop closing
+    vocabulary: str | None = Field(None, description="ORB vocabulary file (.npz written by "
+                                                     "fusionkit.plugins.orb_tracker.train_vocabulary); None = the "
+                                                     "vocabulary shipped with the package")
+    loop_closing: bool = Field(True, description="Detect loops on new keyframes (bag of words), verify them "
+                                                 "(Sim3 RANSAC) and correct the map (Sim3 pose graph), in the "
+                                                 "back end")
+    loop_min_consistency: int = Field(3, ge=0, le=20, description="Consecutive keyframes that must see the "
+                                                                  "same candidate place before it is tried "
+                                                                  "(count)")
+    loop_min_matches: int = Field(40, ge=10, description="Map point matches a Sim3-verified loop needs, "
+                                                         "counted by projection of the loop's neighbourhood")
+    # --- map storage
+    mode: Literal["slam", "localization"] = Field(
+        "slam", description="'slam': build the map; 'localization': track and relocalize against the map "
+                            "of `map_load` without inserting keyframes or changing the map")
+    map_load: str | None = Field(None, description="Map file (.npz, see orb_tracker/map_io.py) to start "
+                                                   "from; None = start with an empty map")
+    map_save: str | None = Field(None, description="Write the map to this .npz file when the node closes; "
+                                                   "None = not saved")
     # --- recovery
     recently_lost_frames: int = Field(10, ge=0, description="For this many frames after a loss the motion "
                                                             "model, carried over the lost frames, is tried "
@@ -107,3 +132,9 @@ class OrbTrackerConfig(StrictModel):
     world_frame: FrameId = Field("map", description="Frame the poses are expressed in (the first keyframe's "
                                                     "camera, in the map's arbitrary scale)")
     camera_frame: FrameId = Field("cam0", description="Frame whose pose is reported")
+
+    @model_validator(mode="after")
+    def _check_mode(self) -> OrbTrackerConfig:
+        if self.mode == "localization" and self.map_load is None:
+            raise ValueError("mode 'localization' needs a map: set map_load to a map file")
+        return self

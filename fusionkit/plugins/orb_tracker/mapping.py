@@ -115,6 +115,8 @@ class LocalMapper:
         self.recent_points: list[int] = []
         self.error: BaseException | None = None
         self.stats: dict[str, int] = {}
+        #: further back-end steps run on every mapped keyframe, in order (keyframe culling, loop closing)
+        self.after_keyframe: list[tuple[str, Callable[[Keyframe], object]]] = []
 
     # ---- threading
     def start(self) -> None:
@@ -143,6 +145,11 @@ class LocalMapper:
         if interrupt_ba:
             self._abort.set()
         self._queue.put(kf)
+
+    def queued(self) -> list[Keyframe]:
+        """The keyframes waiting to be mapped (oldest first)."""
+        with self._queue.mutex:
+            return [kf for kf in self._queue.queue if kf is not None]
 
     def wait_idle(self, timeout_s: float | None = None) -> bool:
         """Block until the queue is empty and no keyframe is being processed; False on timeout."""
@@ -200,6 +207,8 @@ class LocalMapper:
         self._timed("fuse_neighbours", lambda: self._fuse(kf))
         if self._queue.empty():
             self._timed("local_ba", lambda: self._local_ba(kf))
+        for name, step in self.after_keyframe:
+            self._timed(name, lambda step=step: step(kf))  # type: ignore[misc]
 
     def _insert(self, kf: Keyframe) -> None:
         self.map.add_keyframe(kf)

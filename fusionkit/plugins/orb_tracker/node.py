@@ -53,6 +53,8 @@ class OrbTracker:
                             "node is configured with a calibration", name)
         else:
             self.tracker = Tracker(config, self.camera, task=ctx.task, record=self._record_task)
+            if config.map_load is not None:
+                self._load_map(config.map_load)
         self._t_last: int | None = None
         self._last_state = INITIALIZING
         self._T_w_c_last = np.eye(4)
@@ -164,9 +166,29 @@ class OrbTracker:
                 return self._cam_motion(T)
         return None
 
+    def _load_map(self, path: str) -> None:
+        from fusionkit.plugins.orb_tracker.map_io import load_map
+
+        assert self.tracker is not None and self.camera is not None
+        smap, header = load_map(path)
+        cam = header.get("camera") or {}
+        mine = [self.camera.fx, self.camera.fy, float(self.camera.K[0, 2]), float(self.camera.K[1, 2])]
+        if cam.get("intrinsics") is not None and not np.allclose(cam["intrinsics"], mine):
+            self.ctx.log.warning("%s: map %s was made with camera intrinsics %s, this camera has %s", self.name, path,
+                                 cam["intrinsics"], mine)
+        self.tracker.use_map(smap)
+        self.ctx.log.info("%s: loaded map %s (%d keyframes, %d points), mode %s", self.name, path,
+                          header.get("n_keyframes"), header.get("n_points"), self.c.mode)
+
     def close(self) -> None:
         if self.tracker is not None:
             self.tracker.close()
+            if self.c.map_save is not None and self.c.mode == "slam":
+                from fusionkit.plugins.orb_tracker.map_io import save_map
+
+                save_map(self.tracker.map, self.c.map_save, camera=self.camera.config() if self.camera else None,
+                         features={"n_features": self.c.n_features, "scale_factor": self.c.scale_factor,
+                                   "n_levels": self.c.n_levels})
             for key, n in {**self.tracker.counters, **self.tracker.mapper.stats}.items():
                 self.ctx.count(key, n)
 

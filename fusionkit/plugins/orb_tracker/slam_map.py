@@ -136,6 +136,35 @@ class SlamMap:
             if len(self.obs[pid]) < 2:
                 self.erase_point(pid)
 
+    def replace_point(self, old: int, new: int) -> None:
+        """Merge point ``old`` into ``new`` (loop fusion): ``old``'s observations move to ``new``."""
+        with self.lock:
+            if old == new or not self.valid[old] or not self.valid[new]:
+                return
+            for kid, i in list(self.obs[old].items()):
+                kf = self.keyframes.get(kid)
+                if kf is None or kf.point_ids[i] != old:
+                    continue
+                if kid in self.obs[new]:
+                    kf.point_ids[i] = -1
+                else:
+                    kf.point_ids[i] = new
+                    self.obs[new][kid] = i
+            self.visible[new] += self.visible[old]
+            self.found[new] += self.found[old]
+            self.obs[old] = {}
+            self.valid[old] = False
+
+    def set_bad(self, kf: Keyframe) -> None:
+        """Take a keyframe out of the map (keyframe culling): its observations go, it stays as ``bad``."""
+        with self.lock:
+            kf.bad = True
+            for i in np.flatnonzero(kf.point_ids >= 0).tolist():
+                self.erase_observation(int(kf.point_ids[i]), kf.id)
+            for other in self.keyframes.values():
+                other.covis.pop(kf.id, None)
+            kf.covis = {}
+
     def n_obs(self, pids: NDArray[np.int64]) -> NDArray[np.int64]:
         return np.array([len(self.obs[p]) for p in pids.tolist()], dtype=np.int64)
 

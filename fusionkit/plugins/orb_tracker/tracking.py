@@ -25,6 +25,7 @@ from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.config import OrbTrackerConfig
 from fusionkit.plugins.orb_tracker.features import Features, OrbExtractor
 from fusionkit.plugins.orb_tracker.initializer import reconstruct
+from fusionkit.plugins.orb_tracker.loop_closing import LoopCloser, attach_back_end
 from fusionkit.plugins.orb_tracker.mapping import LocalMapper, bundle_adjust
 from fusionkit.plugins.orb_tracker.matching import (
     TH_HIGH,
@@ -35,6 +36,7 @@ from fusionkit.plugins.orb_tracker.matching import (
 )
 from fusionkit.plugins.orb_tracker.optimize import optimize_pose, orthonormalize, project_points
 from fusionkit.plugins.orb_tracker.slam_map import Keyframe, SlamMap
+from fusionkit.plugins.orb_tracker.vocabulary import KeyframeDatabase, Vocabulary, default_vocabulary
 
 __all__ = ["Frame", "Tracker"]
 
@@ -79,23 +81,35 @@ class Tracker:
                                       cfg.grid_cols, cfg.grid_rows, min_fast_threshold=cfg.min_fast_threshold)
         self.sigma2 = self.extractor.level_sigma2
         self.counters: dict[str, int] = {}
+        self.vocabulary: Vocabulary | None = None
+        if cfg.loop_closing or cfg.relocalize:
+            self.vocabulary = Vocabulary.load(cfg.vocabulary) if cfg.vocabulary else default_vocabulary()
         self._reset_map()
 
     # ---- state
-    def _reset_map(self) -> None:
+    def _reset_map(self, smap: SlamMap | None = None) -> None:
         old = getattr(self, "mapper", None)
         if old is not None:
             old.stop()
-        self.map = SlamMap()
+        self.map = smap if smap is not None else SlamMap()
         self.mapper = LocalMapper(self.map, self.camera, self.sigma2, ba_window=self.cfg.ba_window,
                                   neighbours=self.cfg.triangulation_neighbours, ba_nfev=self.cfg.ba_iterations,
                                   record=self._count_cycles)
         self._mapped_cycles = 0  # keyframes the back end has finished: the covisibility may have changed
         self._local_cache: tuple[tuple[int, int, int], NDArray[np.int64]] | None = None
         self._ref_tracked: tuple[tuple[int, int], int] | None = None
+        self.db = KeyframeDatabase(self.vocabulary) if self.vocabulary is not None else None
+        self.loop_closer: LoopCloser | None = attach_back_end(
+            self.mapper, self.map, self.camera, self.sigma2, self.db, culling=self.cfg.keyframe_culling,
+            culling_ratio=self.cfg.keyframe_culling_ratio, loop_closing=self.cfg.loop_closing,
+            min_consistency=self.cfg.loop_min_consistency, min_matches=self.cfg.loop_min_matches,
+            record=self._record)
         if self.cfg.mapping == "thread":
             self.mapper.start()
-        self.state = INITIALIZING
+        self.state = INITIALIZING if not self.map.keyframes else LOST
+        if self.db is not None:
+            for kf in self.map.good_keyframes():
+                self.db.add(kf.id, self.db.voc.transform(kf.feats.desc))
         self.init_ref: Frame | None = None
         self.init_ref_age = 0
         self.last: Frame | None = None
@@ -114,6 +128,10 @@ class Tracker:
             self._mapped_cycles += 1
         if self._record is not None:
             self._record(name, start, duration)
+
+    def use_map(self, smap: SlamMap) -> None:
+        """Track against a stored map (``map_io.load_map``): the state is 'lost' until a relocalization."""
+        self._reset_map(smap)
 
     def _count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
@@ -180,7 +198,7 @@ class Tracker:
         self._count("lost_frames")
         self.state = LOST
         self.lost_frames += 1
-        if (self.lost_frames >= self.cfg.reset_after_lost_frames
+        if (self.lost_frames >= self.cfg.reset_after_lost_frames and self.cfg.mode != "localization"
                 and len(self.map.keyframes) <= self.cfg.reset_max_keyframes):
             log.warning("tracking lost for %d frames with a map of %d keyframes: resetting the map",
                         self.lost_frames, len(self.map.keyframes))
@@ -430,6 +448,8 @@ class Tracker:
 
     # ---- keyframes
     def _need_keyframe(self, frame: Frame) -> bool:
+        if self.cfg.mode == "localization":  # the loaded map stays as it is
+            return False
         if self.ref_kf is None:
             return True
         if self.frames_since_kf < self.cfg.keyframe_min_frames:
@@ -473,31 +493,49 @@ class Tracker:
 
     # ---- relocalization
     def _relocalize(self, frame: Frame) -> bool:
-        """PnP RANSAC against candidate keyframes: those sharing most descriptor matches with the frame
-        (a vote over every map point) and the newest ones; the first that yields a pose wins."""
+        """PnP RANSAC against candidate keyframes: those the place recognition proposes (or, without a
+        vocabulary, those sharing most descriptor matches with the frame) and the newest ones; the first
+        that yields a pose wins."""
         smap = self.map
         if len(frame.feats) < 30:
             return False
         with smap.lock:
-            pids = np.flatnonzero(smap.valid[: smap.n])
-            desc = smap.desc[pids].copy()
             kfs = smap.good_keyframes()
-        if len(pids) < 30 or not kfs:
+        if not kfs:
             return False
-        _, t = match_brute_force(frame.feats.desc, desc, ratio=0.8, max_dist=TH_LOW + 14)
-        votes: dict[int, int] = {}
-        with smap.lock:
-            for pid in pids[t].tolist():
-                for kid in smap.obs[pid]:
-                    votes[kid] = votes.get(kid, 0) + 1
         by_id = {kf.id: kf for kf in kfs}
-        ranked = [k for k, _ in sorted(votes.items(), key=lambda kv: -kv[1]) if k in by_id][:5]
+        ranked = [k for k in self._relocalization_candidates(frame) if k in by_id][:5]
         for kid in dict.fromkeys([*ranked, *(kf.id for kf in kfs[-3:])]):
             kf = by_id[kid]
             if self._relocalize_against(frame, kf):
                 self.ref_kf = kf
                 return True
         return False
+
+    def _relocalization_candidates(self, frame: Frame) -> list[int]:
+        """Keyframe ids, most likely first: a bag-of-words query of the keyframe database (scores summed
+        over covisible groups), or a descriptor vote over every map point when there is no vocabulary."""
+        smap = self.map
+        if self.db is not None and len(self.db):
+            vec = self.db.voc.transform(frame.feats.desc)
+
+            def neighbours(kid: int) -> list[int]:
+                kf = smap.keyframes.get(kid)
+                return [] if kf is None else [k for k, _ in sorted(kf.covis.items(), key=lambda kv: -kv[1])[:10]]
+
+            return [k for k, _ in self.db.query(vec, neighbours=neighbours, max_results=5)]
+        with smap.lock:
+            pids = np.flatnonzero(smap.valid[: smap.n])
+            desc = smap.desc[pids].copy()
+        if len(pids) < 30:
+            return []
+        _, t = match_brute_force(frame.feats.desc, desc, ratio=0.8, max_dist=TH_LOW + 14)
+        votes: dict[int, int] = {}
+        with smap.lock:
+            for pid in pids[t].tolist():
+                for kid in smap.obs[pid]:
+                    votes[kid] = votes.get(kid, 0) + 1
+        return [k for k, _ in sorted(votes.items(), key=lambda kv: -kv[1])]
 
     def _relocalize_against(self, frame: Frame, kf: Keyframe) -> bool:
         with self.map.lock:

@@ -1,0 +1,172 @@
+"""Loop closing on a short synthetic loop: a map built as a drifting monocular SLAM would build it.
+
+Landmarks on the walls of a round room each carry an ORB-like descriptor (seen again with a few bits
+flipped).  Keyframes walk 1.15 laps of a circle, looking out.  Their estimated poses drift in yaw,
+position and scale with time; a point is created by the first keyframe that sees it, in that
+keyframe's drifted frame, so the second lap re-creates duplicates of the first lap's points instead of
+finding them (what an uncorrected tracker does).  The loop closer must recognise the place, verify a
+Sim3, fuse the duplicates and pull the keyframe trajectory back onto the truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fusionkit.core.frames import Sim3, exp_so3, inv_se3
+from fusionkit.eval.align import umeyama
+from fusionkit.plugins.orb_tracker.culling import cull_keyframes
+from fusionkit.plugins.orb_tracker.features import Features
+from fusionkit.plugins.orb_tracker.loop_closing import LoopCloser
+from fusionkit.plugins.orb_tracker.posegraph import se3_from_sim3, sim3_from_se3
+from fusionkit.plugins.orb_tracker.slam_map import Keyframe, SlamMap
+from fusionkit.plugins.orb_tracker.vocabulary import KeyframeDatabase, default_vocabulary
+
+K = np.array([[450.0, 0, 376], [0, 450.0, 240], [0, 0, 1]])
+W, H = 752, 480
+
+
+class FakeCamera:
+    """The little of CameraModel the loop closer uses."""
+
+    def __init__(self) -> None:
+        self.K = K
+
+
+def _look_out(theta: float, radius: float) -> np.ndarray:
+    """T_w_c of a camera on a circle at angle theta, optical axis pointing away from the centre."""
+    c = np.array([radius * np.cos(theta), radius * np.sin(theta), 1.6])
+    z = np.array([np.cos(theta), np.sin(theta), 0.0])
+    y = np.array([0.0, 0.0, -1.0])
+    x = np.cross(y, z)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], axis=1)
+    T[:3, 3] = c
+    return T
+
+
+def synthetic_loop(n_kf: int = 70, laps: float = 1.15, drift: bool = True,
+                   seed: int = 0) -> tuple[SlamMap, list[np.ndarray], np.ndarray]:
+    """A drifted map; returns (map, true T_w_c of each keyframe, true landmark positions)."""
+    rng = np.random.default_rng(seed)
+    n_lm = 5000
+    ang = rng.uniform(0, 2 * np.pi, n_lm)
+    lm = np.stack([4.0 * np.cos(ang), 4.0 * np.sin(ang), rng.uniform(0.2, 3.0, n_lm)], axis=1)
+    lm_desc = rng.integers(0, 256, (n_lm, 32), dtype=np.uint8)
+    smap = SlamMap()
+    truth: list[np.ndarray] = []
+    point_of: dict[int, int] = {}  # landmark -> current map point (recreated after a lap)
+    born: dict[int, int] = {}  # landmark -> keyframe index that created its current point
+    for k in range(n_kf):
+        theta = 2 * np.pi * laps * k / (n_kf - 1)
+        T_w_c = _look_out(theta, 1.5)
+        truth.append(T_w_c)
+        # drift: S_est_true grows with the keyframe index (yaw, position and scale)
+        f = k / (n_kf - 1) if drift else 0.0
+        D = Sim3(1.0 + 0.15 * f, exp_so3([0, 0, 0.12 * f]), np.array([0.3 * f, -0.2 * f, 0.05 * f]))
+        T_c_w_est = se3_from_sim3(sim3_from_se3(inv_se3(T_w_c)) @ D.inverse())
+        X_c = lm @ inv_se3(T_w_c)[:3, :3].T + inv_se3(T_w_c)[:3, 3]
+        z = X_c[:, 2]
+        uv = X_c[:, :2] / np.maximum(z, 1e-9)[:, None] * 450.0 + np.array([376.0, 240.0])
+        seen = np.flatnonzero((z > 0.3) & (uv[:, 0] > 5) & (uv[:, 0] < W - 5) & (uv[:, 1] > 5) & (uv[:, 1] < H - 5))
+        seen = seen[rng.permutation(len(seen))[:600]]
+        un = uv[seen] + rng.normal(0, 0.5, (len(seen), 2))
+        desc = lm_desc[seen].copy()
+        flip = rng.integers(0, 32, (len(seen), 3))
+        for j in range(3):
+            desc[np.arange(len(seen)), flip[:, j]] ^= np.uint8(1 << int(rng.integers(8)))
+        octave = np.zeros(len(seen), np.int32)
+        feats = Features(un.copy(), un, octave, np.ones(len(seen), np.float32), desc, np.zeros(len(seen), np.float32))
+        kf = Keyframe(smap.new_keyframe_id(), int(k * 0.5e9), T_c_w_est, feats, -np.ones(len(seen), dtype=np.int64))
+        smap.add_keyframe(kf)
+        new_idx = []
+        for i, l in enumerate(seen.tolist()):
+            p = point_of.get(l)
+            if p is not None and k - born[l] < 25:  # recently made: tracked and matched
+                kf.point_ids[i] = p
+            else:
+                new_idx.append(i)
+        if new_idx:
+            ni = np.asarray(new_idx)
+            X_est = D.apply(lm[seen[ni]])
+            ids = np.arange(smap.n, smap.n + len(ni))
+            smap._grow(smap.n + len(ni))
+            smap.pos[ids] = X_est
+            smap.desc[ids] = desc[ni]
+            smap.valid[ids] = True
+            smap.visible[ids] = 1
+            smap.found[ids] = 1
+            smap.first_kf[ids] = kf.id
+            smap.ref_dist[ids] = 3.0
+            smap.obs.extend({} for _ in ids)
+            smap.n += len(ni)
+            kf.point_ids[ni] = ids
+            for l, pid in zip(seen[ni].tolist(), ids.tolist(), strict=True):
+                point_of[l] = pid
+                born[l] = k
+        smap.add_observations(kf)
+    for kf in smap.keyframes.values():
+        smap.covisible(kf, 1)
+    return smap, truth, lm
+
+
+def _kf_ate(smap: SlamMap, truth: list[np.ndarray]) -> float:
+    kfs = sorted(smap.good_keyframes(), key=lambda k: k.id)
+    est = np.array([inv_se3(k.T_c_w)[:3, 3] for k in kfs])
+    ref = np.array([truth[k.id][:3, 3] for k in kfs])
+    S = umeyama(est, ref, with_scale=True)
+    return float(np.sqrt(((S.apply(est) - ref) ** 2).sum(1).mean()))
+
+
+@pytest.fixture(scope="module")
+def closed() -> tuple[SlamMap, list[np.ndarray], LoopCloser, float]:
+    smap, truth, _ = synthetic_loop()
+    before = _kf_ate(smap, truth)
+    db = KeyframeDatabase(default_vocabulary())
+    closer = LoopCloser(smap, FakeCamera(), np.ones(8), db)  # type: ignore[arg-type]
+    for kf in sorted(smap.keyframes.values(), key=lambda k: k.id):
+        closer.process(kf)
+    return smap, truth, closer, before
+
+
+def test_loop_is_detected_on_the_second_lap(closed: tuple[SlamMap, list[np.ndarray], LoopCloser, float]) -> None:
+    smap, _, closer, _ = closed
+    assert closer.loops, closer.stats
+    cur, loop, _ = closer.loops[0]
+    n = len(smap.keyframes)
+    assert cur >= int(0.75 * (n - 1))  # a full lap is keyframe 61 of 70; the view overlaps the start earlier
+    assert loop <= 0.2 * n  # the place of the first lap's start
+    assert closer.stats["loop_fused_points"] > 100
+
+
+def test_loop_correction_removes_the_drift(closed: tuple[SlamMap, list[np.ndarray], LoopCloser, float]) -> None:
+    smap, truth, _, before = closed
+    after = _kf_ate(smap, truth)
+    assert before > 0.08
+    assert after < 0.35 * before, (before, after)
+
+
+def test_no_loop_without_revisit() -> None:
+    smap, _, _ = synthetic_loop(n_kf=40, laps=0.8)
+    closer = LoopCloser(smap, FakeCamera(), np.ones(8), KeyframeDatabase(default_vocabulary()))  # type: ignore[arg-type]
+    for kf in sorted(smap.keyframes.values(), key=lambda k: k.id):
+        closer.process(kf)
+    assert closer.loops == []
+
+
+def test_keyframe_culling_takes_out_redundant_keyframes() -> None:
+    smap, _, _ = synthetic_loop(n_kf=60, laps=0.5, drift=False)
+    first = min(smap.keyframes)
+    # a duplicate of keyframe 10 seeing exactly its points is redundant; keyframe 10 itself is not yet
+    n_before = len(smap.good_keyframes())
+    total = 0
+    for kf in sorted(smap.good_keyframes(), key=lambda k: k.id):
+        total += cull_keyframes(smap, kf, 0.9)
+    assert smap.keyframes[first].bad is False
+    kept = smap.good_keyframes()
+    assert 0 < total < n_before
+    assert len(kept) == n_before - total
+    for kf in smap.keyframes.values():
+        if kf.bad:
+            assert not np.any(kf.point_ids >= 0)
+            assert all(kf.id not in smap.obs[p] for p in range(smap.n) if smap.valid[p])
