@@ -16,9 +16,10 @@ import numpy as np
 from evo.core import sync
 from evo.core.metrics import APE, PoseRelation, StatisticsType
 from evo.core.trajectory import PoseTrajectory3D
+from scipy.spatial.transform import Rotation
 
 from fusionkit.core.node import NodeContext
-from fusionkit.core.types import ImuSample, PoseEstimate, Record
+from fusionkit.core.types import ImuSample, PoseEstimate, Record, TwistEstimate
 from fusionkit.plugins.fusion.config import FusionConfig
 from fusionkit.plugins.fusion.node import FusionEkf
 
@@ -26,6 +27,13 @@ from fusionkit.plugins.fusion.node import FusionEkf
 OUTAGE_S = 30.0
 INTERP_TOL: float | None = 1e-9  #: flag linearly interpolated IMU samples (the file has 1127)
 GPS_STD_MIN_M = 0.3  #: GPS sigma given to the filter when no noise is added (RTK fixes vs the truth: ~0.6 m)
+#: KITTI's camera 0 in the IMU (OXTS) frame, m: KITTI raw 2011_10_03 calib_imu_to_velo.txt (T_velo_imu) and
+#: odometry sequence 00 calib.txt ``Tr`` (T_cam0_velo), published calibration; the truth holds camera-0 poses
+P_IMU_CAM0 = np.array([1.10224, -0.31907, 0.74607])
+#: a car's non-holonomic constraint: the body's lateral and vertical velocity at the IMU are zero up to this
+#: sigma, m/s (turning and the IMU's 1 m ahead of the rear axle give some), fused at 10 Hz; None: off
+NHC_STD_M_S: float | None = None
+GPS_DT_S = 0.0  #: added to each fix's time stamp before the filter sees it, s (a fix latency to compensate)
 ACC_N = 0.05  #: m/s^2/sqrt(Hz)
 GYR_N = 5e-4  #: rad/s/sqrt(Hz)
 
@@ -39,6 +47,12 @@ class KittiResult:
     outage_max_err_m: float | None
     time_shift_s: float
     counters: dict[str, int]
+    ate_fused_imu_m: float = float("nan")  #: the fused IMU position against the camera-0 truth (lever arm ignored)
+    shift_fused_s: float = float("nan")  #: clock offsets to the truth fitted for the fused camera-0 track, s
+    shift_gps_s: float = float("nan")  #: and for the raw fixes, s
+    t_s: np.ndarray | None = None  #: fused map poses: times (filter clock, s), IMU positions, R_world_imu
+    p_m: np.ndarray | None = None
+    R: np.ndarray | None = None
 
 
 def _traj(t_s: np.ndarray, p: np.ndarray) -> PoseTrajectory3D:
@@ -94,7 +108,10 @@ def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float 
                  "velocity_std_m_s": 0.5, "tilt_std_rad": 0.02, "yaw_std_rad": 0.1,
                  "accel_bias_std_m_s2": 0.2, "gyro_bias_std_rad_s": 0.01},
         "sources": {"pose_gps": {"model": "position", "measures": ["x", "y", "z"], "position_std_m": std,
-                                 "timeout_s": 2.5, "max_consecutive_rejections": 3}},
+                                 "timeout_s": 2.5, "max_consecutive_rejections": 3},
+                    **({} if NHC_STD_M_S is None else {"twist_nhc": {
+                        "model": "velocity", "measures": ["vy", "vz"], "velocity_frame": "body",
+                        "velocity_std_m_s": NHC_STD_M_S, "gate_probability": 1.0}})},
     })
     out: list[tuple[str, Record]] = []
     ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)))
@@ -102,34 +119,54 @@ def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float 
     ns = 1e9
     kept = []
     j = 0
-    for row in imu[2:]:  # the first two rows straddle a 1.9 s gap
+    for k_imu, row in enumerate(imu[2:], start=1):  # the first two rows straddle a 1.9 s gap
         t = row[0]
         if t - t0 > seconds:
             break
         while j < len(gps) and gps[j, 0] <= t:
             tg = gps[j, 0] - t0
             if outage_start_s is None or not outage_start_s <= tg < outage_start_s + OUTAGE_S:
-                node.process("pose_gps", PoseEstimate(round((gps[j, 0] - t0) * ns), gps_noisy[j, 1:4].copy(),
-                                                      np.array([0, 0, 0, 1.0]), "enu", "gps"))
+                node.process("pose_gps", PoseEstimate(round((gps[j, 0] - t0 + GPS_DT_S) * ns),
+                                                      gps_noisy[j, 1:4].copy(), np.array([0, 0, 0, 1.0]), "enu",
+                                                      "gps"))
                 kept.append(j)
             j += 1
         node.process("imu", ImuSample(round((t - t0) * ns), row[5:8].copy(), row[2:5].copy()))
+        if NHC_STD_M_S is not None and k_imu % 10 == 0:
+            node.process("twist_nhc", TwistEstimate(round((t - t0) * ns), np.zeros(3), np.zeros(3), "imu", "imu"))
     node.close()
-    fused = [(rec.t_ns / ns, rec.p_m) for port, rec in out if port == "map"]
-    tf = np.array([f[0] for f in fused]) + shift
+    fused = [(rec.t_ns / ns, rec.p_m, rec.quat_xyzw) for port, rec in out if port == "map"]
+    tf = np.array([f[0] for f in fused])
     pf = np.array([f[1] for f in fused])
+    Rf = Rotation.from_quat([f[2] for f in fused]).as_matrix()
+    pc = pf + Rf @ P_IMU_CAM0  # the fused pose carried to camera 0, where the truth is
     ref = _traj(gt_t, gt[:, :, 3])
-    ate_f, n_f, r_al, e_al = _ate(ref, _traj(tf, pf))
+    # each trajectory with its own clock offset to the truth (0.01 s steps around SOURCE.md's -0.6 s): the fixes
+    # are 1.1 m behind camera 0, which at driving speed looks like a time shift of about 0.13 s
+    ate_f, n_f, s_f, r_al, e_al = _best_ate(ref, tf, pc, shift)
+    ate_imu = _best_ate(ref, tf, pf, shift)[0]
     g_idx = np.array([k for k in range(len(gps)) if gps[k, 0] - t0 <= seconds])
-    ate_g, n_g, *_ = _ate(ref, _traj(gps[g_idx, 0] - t0 + shift, gps_noisy[g_idx, 1:4]))
+    ate_g, n_g, s_g, *_ = _best_ate(ref, gps[g_idx, 0] - t0, gps_noisy[g_idx, 1:4], shift)
     outage_err = None
     if outage_start_s is not None:
         err = np.linalg.norm(r_al.positions_xyz - e_al.positions_xyz, axis=1)
-        tt = r_al.timestamps - shift
+        tt = r_al.timestamps - s_f
         m = (tt >= outage_start_s) & (tt < outage_start_s + OUTAGE_S)
         outage_err = float(err[m].max()) if m.any() else None
-    return KittiResult(ate_f, ate_g, n_f, n_g, outage_err, shift, dict(ctx.counters))
+    return KittiResult(ate_f, ate_g, n_f, n_g, outage_err, shift, dict(ctx.counters), ate_imu, s_f, s_g, tf, pf,
+                       Rf)
 
+
+def _best_ate(ref: PoseTrajectory3D, t_s: np.ndarray, p: np.ndarray,
+              around_s: float) -> tuple[float, int, float, PoseTrajectory3D, PoseTrajectory3D]:
+    """The SE(3)-aligned ATE at the best clock offset within 0.25 s of ``around_s`` (0.01 s steps)."""
+    best: tuple[float, int, float, PoseTrajectory3D, PoseTrajectory3D] | None = None
+    for s in np.round(np.arange(around_s - 0.25, around_s + 0.2501, 0.01), 2):
+        rmse, n, r_al, e_al = _ate(ref, _traj(t_s + s, p))
+        if best is None or rmse < best[0]:
+            best = (rmse, n, float(s), r_al, e_al)
+    assert best is not None
+    return best
 
 if __name__ == "__main__":
     import sys
@@ -142,7 +179,9 @@ if __name__ == "__main__":
     r = run(Path("../shared/data/kitti_imu_gps_gtsam"), Path("../shared/data/evo_test_data"), secs, noise, outage)
     print(f"{secs:.0f} s, GPS noise {noise} m, outage {outage}: {time.perf_counter() - w0:.1f} s wall; "
           f"time shift {r.time_shift_s:+.1f} s")
-    print(f"ATE fused {r.ate_fused_m:.3f} m ({r.n_fused} poses)  raw GPS {r.ate_gps_m:.3f} m ({r.n_gps} fixes)")
+    print(f"ATE fused {r.ate_fused_m:.3f} m ({r.n_fused} poses, at camera 0, clock {r.shift_fused_s:+.2f} s)  "
+          f"raw GPS {r.ate_gps_m:.3f} m ({r.n_gps} fixes, clock {r.shift_gps_s:+.2f} s)  "
+          f"fused IMU point {r.ate_fused_imu_m:.3f} m")
     if r.outage_max_err_m is not None:
         print(f"max error during the {OUTAGE_S:.0f} s outage: {r.outage_max_err_m:.2f} m")
     print(r.counters)
