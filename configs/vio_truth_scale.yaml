@@ -59,7 +59,8 @@ nodes:
         gyro_bias_std_rad_s: 0.001     # initial gyro-bias sigma, rad/s
         scale: 1.0                     # initial scale guess, visual units per metre (the truth is hidden)
         scale_std: 1.0                 # its sigma
-        visual_still_window_s: 1.0     # tracker velocity fitted over 1 s below 3 sigma: zero-velocity update
+        visual_still_window_s: 1.0     # tracker velocity fitted over 1 s below 3 sigma: the tracker is still
+        visual_still_model: velocity   # then fuse that fitted velocity (visual units/s), not a metric zero
       zupt:
         enabled: true                  # IMU stillness detector (rarely fires here: rotor vibration)
         window: 40                     # samples in its window

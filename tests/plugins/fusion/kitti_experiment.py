@@ -4,7 +4,7 @@ The GPS file holds RTK-grade positions in a local level frame; the truth is KITT
 poses, 10 Hz, times in KITTI_00_gt_times.txt from 0).  ATE: SE(3) Umeyama alignment only (no scale),
 computed with evo.  Run from the repo root::
 
-    .venv/bin/python tests/plugins/fusion/kitti_experiment.py [seconds] [gps_noise_m] [outage_start_s]
+    .venv/bin/python tests/plugins/fusion/kitti_experiment.py [seconds] [gps_noise_m] [outage_start_s|-] [nhc_std_m_s]
 """
 
 from __future__ import annotations
@@ -174,7 +174,9 @@ if __name__ == "__main__":
 
     secs = float(sys.argv[1]) if len(sys.argv) > 1 else 470.0
     noise = float(sys.argv[2]) if len(sys.argv) > 2 else 0.0
-    outage = float(sys.argv[3]) if len(sys.argv) > 3 else None
+    outage = float(sys.argv[3]) if len(sys.argv) > 3 and sys.argv[3] != "-" else None
+    if len(sys.argv) > 4:
+        NHC_STD_M_S = float(sys.argv[4])
     w0 = time.perf_counter()
     r = run(Path("../shared/data/kitti_imu_gps_gtsam"), Path("../shared/data/evo_test_data"), secs, noise, outage)
     print(f"{secs:.0f} s, GPS noise {noise} m, outage {outage}: {time.perf_counter() - w0:.1f} s wall; "
