@@ -231,7 +231,11 @@ class LoopCloser:
     def _correct(self, kf: Keyframe, loop_kf: Keyframe, S_cw: Sim3, loop_pids: NDArray[np.int64]) -> None:
         smap = self.map
         with smap.lock:
-            connected = [kf, *smap.covisible(kf, 10_000)]
+            # the current keyframe's neighbourhood (ORB-SLAM's connections: >= 15 shared points), never
+            # a keyframe of the loop's side
+            loop_side = {loop_kf.id, *self._neighbours(loop_kf.id, 10_000)}
+            connected = [kf, *(k for k in smap.covisible(kf, 10_000)
+                               if kf.covis.get(k.id, 0) >= 15 and k.id not in loop_side)]
             conn_ids = {k.id for k in connected}
             before = {k.id: set(k.covis) for k in connected}
             T_cw = kf.T_c_w.copy()

@@ -50,14 +50,18 @@ def _project(P_c: Arr, K: Arr) -> tuple[Arr, Arr]:
 
 
 def sim3_inliers(S12: Sim3, P1: Arr, P2: Arr, uv1: Arr, uv2: Arr, sig2_1: Arr, sig2_2: Arr,
-                 K: Arr) -> NDArray[np.bool_]:
+                 K: Arr, max_rel_3d: float = 0.2) -> NDArray[np.bool_]:
     """Matches whose points, mapped by ``S12`` (camera 2 -> camera 1) and back, reproject onto both
-    keypoints within the 99 % chi-square gate (2 DoF)."""
-    a, z1 = _project(S12.apply(P2), K)
+    keypoints within the 99 % chi-square gate (2 DoF) and land within ``max_rel_3d`` of their depth of
+    the matched point.  The 3D gate matters when both cameras stand at the same place: then every
+    scale reprojects alike, and only the points' depths tell the scale."""
+    Q1 = S12.apply(P2)
+    a, z1 = _project(Q1, K)
     b, z2 = _project(S12.inverse().apply(P1), K)
     e1 = ((a - uv1) ** 2).sum(1) / sig2_1
     e2 = ((b - uv2) ** 2).sum(1) / sig2_2
-    return (z1 > 0) & (z2 > 0) & (e1 < CHI2_2DOF_99) & (e2 < CHI2_2DOF_99)
+    near = np.linalg.norm(Q1 - P1, axis=1) < max_rel_3d * np.linalg.norm(P1, axis=1)
+    return (z1 > 0) & (z2 > 0) & (e1 < CHI2_2DOF_99) & (e2 < CHI2_2DOF_99) & near
 
 
 def ransac_sim3(P1: Arr, P2: Arr, uv1: Arr, uv2: Arr, sig2_1: Arr, sig2_2: Arr, K: Arr, *,

@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from fusionkit.core.frames import Sim3, exp_so3
-from fusionkit.plugins.orb_tracker.posegraph import PoseGraphEdge, optimize_pose_graph, ransac_sim3, relative
+from fusionkit.plugins.orb_tracker.posegraph import (
+    PoseGraphEdge,
+    optimize_pose_graph,
+    ransac_sim3,
+    relative,
+    sim3_inliers,
+)
 
 K = np.array([[450.0, 0, 376], [0, 450.0, 240], [0, 0, 1]])
 
@@ -72,3 +78,24 @@ def test_pose_graph_spreads_a_loop_correction_over_a_drifting_chain() -> None:
     loop_before = np.linalg.norm((relative(init[n - 1], init[0]).inverse() @ edges[-1].S_ij).t)
     loop_after = np.linalg.norm((relative(out[n - 1], out[0]).inverse() @ edges[-1].S_ij).t)
     assert loop_after < 0.2 * loop_before
+
+
+def test_sim3_inliers_see_the_scale_when_the_cameras_stand_at_one_place() -> None:
+    """Both keyframes at the same spot (a revisit), turned: every scale reprojects alike, so a sample
+    with a wrong scale must be refused by the points' depths, and RANSAC must find the right one."""
+    rng = np.random.default_rng(5)
+    P2 = rng.uniform([-2, -1.5, 2], [2, 1.5, 6], (150, 3))
+    R = exp_so3([0.0, 0.2, 0.0])
+    P1 = (P2 @ R.T) * 0.8  # the current map is at 0.8 of the loop's scale
+    uv1, uv2 = _uv(P1), _uv(P2)
+    P1 = P1 * rng.normal(1.0, 0.05, (len(P1), 1))
+    P2 = P2 * rng.normal(1.0, 0.05, (len(P2), 1))
+    one = np.ones(len(P1))
+    wrong = Sim3(0.8 * 160, R, np.zeros(3))
+    right = Sim3(0.8, R, np.zeros(3))
+    assert sim3_inliers(wrong, P1, P2, uv1, uv2, one, one, K, max_rel_3d=1e9).mean() > 0.95  # reprojection alone
+    assert sim3_inliers(wrong, P1, P2, uv1, uv2, one, one, K).sum() == 0
+    assert sim3_inliers(right, P1, P2, uv1, uv2, one, one, K).mean() > 0.9
+    S, _ = ransac_sim3(P1, P2, uv1, uv2, one, one, K, rng=np.random.default_rng(1))
+    assert S is not None
+    assert abs(S.s - 0.8) < 0.1, S.s
