@@ -94,10 +94,7 @@ class Tracker:
         self.map = smap if smap is not None else SlamMap()
         self.mapper = LocalMapper(self.map, self.camera, self.sigma2, ba_window=self.cfg.ba_window,
                                   neighbours=self.cfg.triangulation_neighbours, ba_nfev=self.cfg.ba_iterations,
-                                  record=self._count_cycles)
-        self._mapped_cycles = 0  # keyframes the back end has finished: the covisibility may have changed
-        self._local_cache: tuple[tuple[int, int, int], NDArray[np.int64]] | None = None
-        self._ref_tracked: tuple[tuple[int, int], int] | None = None
+                                  record=self._record)
         self.db = KeyframeDatabase(self.vocabulary) if self.vocabulary is not None else None
         self.loop_closer: LoopCloser | None = attach_back_end(
             self.mapper, self.map, self.camera, self.sigma2, self.db, culling=self.cfg.keyframe_culling,
@@ -121,13 +118,6 @@ class Tracker:
         self.n_inliers = 0
         self.scale_samples: list[float] = []
         self.init_t_ns: tuple[int, int] | None = None  # times of the two keyframes the map started from
-
-    def _count_cycles(self, name: str, start: float, duration: float) -> None:
-        """The back end's task timing (forwarded); a finished ``cycle`` may have changed the covisibility."""
-        if name == "cycle":
-            self._mapped_cycles += 1
-        if self._record is not None:
-            self._record(name, start, duration)
 
     def use_map(self, smap: SlamMap) -> None:
         """Track against a stored map (``map_io.load_map``): the state is 'lost' until a relocalization."""
@@ -385,12 +375,6 @@ class Tracker:
         """Points of the keyframes covisible with the reference keyframe and those seeing the frame's points."""
         smap = self.map
         with smap.lock:
-            # the keyframe set and their points change only when the back end finishes a keyframe (or
-            # the reference keyframe changes): reuse the last set until then, checking validity afresh
-            key = (-1 if self.ref_kf is None else self.ref_kf.id, self._mapped_cycles, len(smap.keyframes))
-            if self._local_cache is not None and self._local_cache[0] == key:
-                pids = self._local_cache[1]
-                return pids[smap.valid[pids]]
             kfs: dict[int, Keyframe] = {}
             if self.ref_kf is not None and not self.ref_kf.bad:
                 kfs[self.ref_kf.id] = self.ref_kf
@@ -402,7 +386,6 @@ class Tracker:
             if not kfs:
                 return np.zeros(0, dtype=np.int64)
             pids = np.unique(np.concatenate([kf.point_ids[kf.point_ids >= 0] for kf in kfs.values()]))
-            self._local_cache = (key, pids)
             return pids[smap.valid[pids]]
 
     def _track_local_map(self, frame: Frame, radius_scale: float = 1.0, min_inliers: int | None = None) -> bool:
@@ -454,21 +437,13 @@ class Tracker:
             return True
         if self.frames_since_kf < self.cfg.keyframe_min_frames:
             return False
-        ref_tracked = self._ref_tracked_points()
+        ref_tracked = self.map.tracked_points(self.ref_kf, 2)
         idle = self.mapper.idle() or not self.mapper.threaded or self.cfg.mapping_max_lag_keyframes == 0
         c1 = self.frames_since_kf >= self.cfg.keyframe_max_frames or idle
         c2 = self.n_inliers < self.cfg.keyframe_ratio * ref_tracked and self.n_inliers > 15
         weak = self.n_inliers < 2 * self.cfg.min_tracked
         lag_ok = self.mapper.pending() <= max(self.cfg.mapping_max_lag_keyframes, 1) - 1 or not self.mapper.threaded
         return bool((c1 and c2) or weak) and (lag_ok or self.cfg.mapping_max_lag_keyframes == 0)
-
-    def _ref_tracked_points(self) -> int:
-        """Points of the reference keyframe seen by 2 keyframes or more (changes only as the back end maps)."""
-        assert self.ref_kf is not None
-        key = (self.ref_kf.id, self._mapped_cycles)
-        if self._ref_tracked is None or self._ref_tracked[0] != key:
-            self._ref_tracked = (key, self.map.tracked_points(self.ref_kf, 2))
-        return self._ref_tracked[1]
 
     def _insert_keyframe(self, frame: Frame) -> None:
         if self.mapper.threaded and self.cfg.mapping_max_lag_keyframes == 0 and not self.mapper.idle():
