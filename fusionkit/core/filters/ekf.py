@@ -78,11 +78,16 @@ class ErrorStateEKF:
         P = self.P
         d2 = 0.0
         y0 = np.zeros(model.dim)
+        both = getattr(model, "predict_with_jacobian", None)
         for it in range(max(1, self.iterations)):
-            H = model.jacobian(xi)
+            if both is not None:  # h(x) and H from one evaluation
+                z_hat, H = both(xi)
+            else:
+                H = model.jacobian(xi)
+                z_hat = model.predict(xi)
             if H is None:
                 H = numeric_measurement_jacobian(model, xi)
-            y = model.residual(z, model.predict(xi))  # y = z ⊟ h(x)
+            y = model.residual(z, z_hat)  # y = z ⊟ h(x)
             if it == 0:
                 y0 = y
             else:

@@ -224,14 +224,18 @@ class VisualPoseMeasurement(PoseMeasurement):
         return float(x.values["scale"][0]) * q, R_z
 
     def jacobian(self, x: State) -> F | None:
-        if len(self.euler_axes) and not self.full_rotation:
-            return None
+        return self.predict_with_jacobian(x)[1]
+
+    def predict_with_jacobian(self, x: State) -> tuple[tuple[F, F], F | None]:
+        """``(h(x), H)`` from one evaluation of the map-frame pose (the EKF's hot path)."""
         s = float(x.values["scale"][0])
-        q, _ = super().predict(x)
+        q, R_z = PoseMeasurement.predict(self, x)
+        if len(self.euler_axes) and not self.full_rotation:
+            return (s * q, R_z), None
         H = self._full_jacobian(x, q)
         H[0:3] *= s
         H[0:3, self._is] = q
-        return self._rows(H)
+        return (s * q, R_z), self._rows(H)
 
 
 class VisualVelocityMeasurement:

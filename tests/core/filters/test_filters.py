@@ -129,6 +129,11 @@ def test_measurement_jacobians_match_central_differences() -> None:
         H = m.jacobian(x)
         assert H is not None and H.shape == (m.dim, lay.size)
         np.testing.assert_allclose(H, numeric_measurement_jacobian(m, x), atol=1e-7, err_msg=type(m).__name__)
+        both = getattr(m, "predict_with_jacobian", None)
+        if both is not None:  # the EKF's one-pass path gives the same h(x) and H
+            z_hat, H2 = both(x)
+            np.testing.assert_allclose(H2, H, atol=1e-12)
+            np.testing.assert_allclose(m.residual(z_hat, m.predict(x)), 0.0, atol=1e-12)
 
 
 def test_euler_subset_residual_wraps_yaw() -> None:
