@@ -75,6 +75,10 @@ def main() -> None:
                     help="CARMEN only: also feed a simulated odometry prior, the reference's scan-to-scan "
                          "motion with this relative noise (e.g. 0.05) -- NOT scan matching alone")
     ap.add_argument("--logs", default="intel,freiburg-079,csail", help="CARMEN logs to run, comma separated")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="CARMEN only: write each log's map files and trajectory_optimized.tum into OUT/LOG")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="CARMEN only: override a hector parameter of configs/lidar_hector.yaml (YAML value)")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     poses = walk(args.scans)
@@ -99,10 +103,11 @@ def main() -> None:
     for name, tt, err in rows:
         print(f"{name:32s} {n / tt:9.1f} {t / tt:14.2f} {err:16.4f}")
     if args.carmen is not None:
-        carmen(args.carmen, args.logs.split(","), args.odometry_noise)
+        carmen(args.carmen, args.logs.split(","), args.odometry_noise, args.set, args.out)
 
 
-def carmen(folder: Path, logs: list[str], odometry_noise: float | None) -> None:
+def carmen(folder: Path, logs: list[str], odometry_noise: float | None, overrides: list[str],
+           out_root: Path | None = None) -> None:
     import yaml
 
     from fusionkit.core.node import NodeContext
@@ -114,15 +119,21 @@ def carmen(folder: Path, logs: list[str], odometry_noise: float | None) -> None:
 
     cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "lidar_hector.yaml").read_text())
     params = cfg["nodes"]["hector"]["params"]
+    for item in overrides:
+        key, _, value = item.partition("=")
+        params[key] = yaml.safe_load(value)
     if odometry_noise is not None:
         print(f"with a simulated odometry prior: reference motion + {odometry_noise:.0%} noise (+1 cm, 0.5 deg)")
     for name in logs:
         reader = CarmenReader(str(folder / f"{name}-corrected.log.gz"), CarmenConfig())
         out: list = []
-        ctx = NodeContext("hector", lambda port, rec, out=out: out.append(rec))
+        run_dir = None if out_root is None else out_root / name
+        if run_dir is not None:
+            run_dir.mkdir(parents=True, exist_ok=True)
+        ctx = NodeContext("hector", lambda port, rec, out=out: out.append(rec), output_dir=run_dir)
         for parent, child, T in reader.frames():
             ctx.tree.set_static(parent, child, T)
-        node = HectorLidar("hector", HectorConfig(**{**params, "write_map": False}), ctx)
+        node = HectorLidar("hector", HectorConfig(**{**params, "write_map": run_dir is not None}), ctx)
         ref = list(reader.iter_stream("scan_pose"))
         truth = {p.t_ns: p.p_m[:2] for p in ref}
         rng = np.random.default_rng(0)
@@ -149,9 +160,12 @@ def carmen(folder: Path, logs: list[str], odometry_noise: float | None) -> None:
         node.close()  # with loop_closure: optimises the pose graph (node.optimized, one row per scan)
         if node.optimized is not None:
             opt = ate_errors(node.optimized[:, :2], np.array([truth[p.t_ns] for p in out]))
-            extra += (f"; loop-closed at the end ({node.loops.loops if node.loops else 0} closures, "
-                      f"{time.perf_counter() - t1:.1f} s): ATE RMSE {np.sqrt(np.mean(opt**2)):.3f} m "
-                      f"(max {opt.max():.3f})")
+            g = node.graph
+            assert g is not None
+            extra += (f"; loop-closed at the end ({g.loops} closures, {g.rejected_inconsistent} removed as "
+                      f"inconsistent, {len(g.ambiguous_steps)} aliased steps; "
+                      f"finish {time.perf_counter() - t1:.1f} s): "
+                      f"ATE RMSE {np.sqrt(np.mean(opt**2)):.3f} m (max {opt.max():.3f})")
         print(f"{name}: {len(out)} scans, streamed ATE RMSE {np.sqrt(np.mean(err**2)):.3f} m "
               f"(max {err.max():.3f}), {len(out) / dt:.1f} scans/s{extra}")
 

@@ -3,8 +3,12 @@
 #         --output runs/lidar_intel
 # Writes DIR/trajectory.tum (z = 0, yaw-only orientation), DIR/truth.tum (the log's corrected poses,
 # never shown to the matcher), DIR/trajectory_optimized.tum (the loop-closed poses, written at the end),
-# DIR/map.pgm + DIR/map.yaml (ROS map_server pair), DIR/map.png, DIR/run.json.
-# For a bag with sensor_msgs/LaserScan, change the reader and the stream's source topic.
+# DIR/map.pgm + DIR/map.yaml (ROS map_server pair), DIR/map.png, DIR/map_grid.npz + DIR/map_session.json
+# (the grid through fusionkit's map store), DIR/run.json.  With loop_closure the map is rebuilt from the
+# loop-closed poses.
+# For a ROS bag with sensor_msgs/LaserScan, replace the input section (tests/plugins/hector_lidar/
+# test_rosbag_example.py does this):
+#   input: {reader: rosbag, params: {topics: {laser: /scan}}, streams: {laser: {type: laser, source: laser}}}
 name: lidar_hector                     # a name for reports and run.json
 description: scan-to-map matching (Gauss-Newton, correlative seed) into a multi-resolution occupancy grid
 input:
@@ -42,10 +46,12 @@ nodes:
                                        # is often a turn in place, a bad guess for the next one)
       motion_window: 20                # scans averaged (Intel/CSAIL: 20 and 40 worked, 5 and 10 did not)
       attitude: "off"                  # (quoted: YAML reads a bare off as false) a wheeled robot: the scanner is level, no IMU in the log
-      loop_closure: true               # pose graph over every scan, loops closed by correlative matching
-                                       # against older scans; DIR/trajectory_optimized.tum at the end
-                                       # (trajectory.tum keeps the poses as streamed); other loop_* keys:
-                                       # `fusionkit schema hector_lidar`
+      loop_closure: true               # a graph back end beside the streamed Hector poses: every scan
+                                       # matched against the last 10 scans (the search_* window, penalty and
+                                       # motion_window above), loops closed by correlative matching against
+                                       # older scans, verified and optimised with a robust loss;
+                                       # DIR/trajectory_optimized.tum at the end (trajectory.tum keeps the
+                                       # poses as streamed); other loop_* keys: `fusionkit schema hector_lidar`
       write_map: true                  # map.pgm / map.yaml / map.png in the run directory
       map_frame: map                   # poses are T_map_base_link
       body_frame: base_link            # the robot's frame

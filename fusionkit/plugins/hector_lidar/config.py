@@ -60,26 +60,47 @@ class HectorConfig(StrictModel):
                                          "scans without turning")
     motion_window: int = Field(5, ge=1, le=100, description="Scans averaged by motion_model mean_forward")
     prior_timeout_s: float = Field(0.5, gt=0, description="A prior pose older than this at scan time is not used, s")
-    # -- loop closure (an offline back end; the streamed poses stay the front end's) ----------------------
-    loop_closure: bool = Field(False, description="Keep a pose graph of every scan, close loops by correlative "
-                               "matching against older scans, optimise it at the end and write "
-                               "trajectory_optimized.tum into the run directory")
-    loop_every: int = Field(3, ge=1, description="Try a loop closure every this many scans")
-    loop_min_separation: int = Field(50, ge=1, description="Only scans at least this many scans older are "
+    # -- loop closure: a graph back end (offline result; the streamed poses stay the front end's) -------
+    loop_closure: bool = Field(False, description="Run a pose-graph SLAM beside the Hector front end: every scan "
+                               "matched against a local submap of the last loop_submap_scans scans (the search_* "
+                               "window, search_motion_penalty and motion_window apply), loops closed by "
+                               "correlative matching against older scans, the graph optimised after each "
+                               "loop and at the end; writes trajectory_optimized.tum into the run directory and "
+                               "builds the map from the optimised poses")
+    loop_node_distance_m: float = Field(0.3, ge=0, description="A scan becomes a graph node once the Hector "
+                                        "front end moved this far since the last node (else it follows the "
+                                        "node by Hector's motion: a motion filter for dense logs), metres; 0: "
+                                        "every scan is a node")
+    loop_node_angle_rad: float = Field(0.2, ge=0, description="... or turned this much, radians")
+    loop_submap_scans: int = Field(10, ge=1, le=200, description="Scans in the graph front end's local submap")
+    loop_free_space_weight: float = Field(0.0, ge=0, description="Graph front end: score (0..1) lost per unit "
+                                          "fraction of submap points the scan sees through (free-space "
+                                          "violations)")
+    loop_ambiguous_margin: float = Field(0.06, ge=0, le=1, description="A scan-to-submap match with a distinct "
+                                         "rival this close in score keeps the rival as an alternative edge "
+                                         "measurement (max-mixture), 0..1")
+    loop_every: int = Field(2, ge=1, description="Try a loop closure every this many scans")
+    loop_min_separation: int = Field(30, ge=1, description="Only scans at least this many scans older are "
                                      "loop candidates")
-    loop_radius_m: float = Field(3.0, gt=0, description="Loop candidates lie within this distance of the "
+    loop_radius_m: float = Field(4.0, gt=0, description="Loop candidates lie within this distance of the "
                                  "estimate, metres")
-    loop_radius_growth: float = Field(0.02, ge=0, description="Radius and search window grow by this many "
+    loop_radius_growth: float = Field(0.05, ge=0, description="Radius and search window grow by this many "
                                       "metres per metre driven since the last closure (m/m)")
     loop_window_m: float = Field(2.0, gt=0, description="Loop search: +- translation, metres")
     loop_window_rad: float = Field(0.5, gt=0, le=3.2, description="Loop search: +- rotation, radians")
-    loop_min_score: float = Field(0.6, ge=0, le=1, description="Mean likelihood-field value at the end points a "
+    loop_max_candidates: int = Field(3, ge=1, le=20, description="Older visits (runs of consecutive scans) "
+                                     "tried per loop attempt, nearest first")
+    loop_min_score: float = Field(0.55, ge=0, le=1, description="Mean likelihood-field value at the end points a "
                                   "loop match needs (0..1)")
     loop_min_margin: float = Field(0.05, ge=0, le=1, description="A distinct alternative pose scoring within "
                                    "this of the best rejects the loop as aliased (0..1)")
-    loop_odometry_sigma_m: float = Field(0.2, gt=0, description="Graph: std of the front end's scan-to-scan "
+    loop_reject_sigma: float = Field(4.0, gt=0, description="After an optimisation, loop edges with a whitened "
+                                     "residual above this are removed as inconsistent (standard deviations)")
+    loop_final_pass: bool = Field(True, description="At the end, also match every loop_every-th scan against "
+                                  "later visits of its place (corrects early steps no online loop could see)")
+    loop_odometry_sigma_m: float = Field(0.05, gt=0, description="Graph: std of a scan-to-submap match's "
                                          "translation, metres")
-    loop_odometry_sigma_rad: float = Field(0.08, gt=0, description="Graph: std of its rotation, radians")
+    loop_odometry_sigma_rad: float = Field(0.02, gt=0, description="Graph: std of its rotation, radians")
     loop_sigma_m: float = Field(0.05, gt=0, description="Graph: std of a loop match's translation, metres")
     loop_sigma_rad: float = Field(0.02, gt=0, description="Graph: std of a loop match's rotation, radians")
     # -- attitude compensation -------------------------------------------------------------------------

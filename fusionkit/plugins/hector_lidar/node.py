@@ -13,15 +13,18 @@ from typing import ClassVar
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from fusionkit.core.mapstore import MapSession, OccupancyGrid, save_grid, save_session
 from fusionkit.core.node import NodeContext
 from fusionkit.core.types import ImuSample, LaserScan, PoseEstimate, Record
 from fusionkit.errors import GraphError
 from fusionkit.io.trajectory import Trajectory, write_tum
 from fusionkit.plugins.hector_lidar.attitude import TiltFilter, level_points, tilt_only
 from fusionkit.plugins.hector_lidar.config import HectorConfig
+from fusionkit.plugins.hector_lidar.graphslam import GraphSlam, GraphSlamConfig
+from fusionkit.plugins.hector_lidar.grid import MultiResGrid
 from fusionkit.plugins.hector_lidar.mapio import write_map
+from fusionkit.plugins.hector_lidar.matcher import transform_points
 from fusionkit.plugins.hector_lidar.slam import HectorSlam, compose, relative
-from fusionkit.plugins.hector_lidar.submap import LoopCloser, LoopConfig
 
 __all__ = ["HectorLidar"]
 
@@ -57,15 +60,9 @@ class HectorLidar:
         self._prior_at_last_scan: np.ndarray | None = None
         self._warned: set[str] = set()
         self.map_files: list[str] = []
-        self.loops: LoopCloser | None = None
+        self.graph: GraphSlam | None = None
         if config.loop_closure:
-            self.loops = LoopCloser(LoopConfig(
-                every=config.loop_every, min_separation=config.loop_min_separation, radius_m=config.loop_radius_m,
-                radius_growth=config.loop_radius_growth, window_m=config.loop_window_m,
-                window_rad=config.loop_window_rad, min_score=config.loop_min_score,
-                min_margin=config.loop_min_margin, odo_sigma_m=config.loop_odometry_sigma_m,
-                odo_sigma_rad=config.loop_odometry_sigma_rad, loop_sigma_m=config.loop_sigma_m,
-                loop_sigma_rad=config.loop_sigma_rad))
+            self.graph = GraphSlam(graph_config(config))
         self._loop_times: list[int] = []
         self.optimized: np.ndarray | None = None  # (N, 3) x, y, yaw after close() with loop_closure
 
@@ -190,9 +187,11 @@ class HectorLidar:
         if res.map_updated:
             self.ctx.count("map_updates")
         self._emit(scan.t_ns, res.xi, res.covariance)
-        if self.loops is not None:
+        if self.graph is not None:
             with self.ctx.task("loop_closure"):
-                self.loops.add(xy, res.xi)
+                if not self.graph.poses:
+                    self.graph.set_initial(res.xi)
+                self.graph.add(xy, res.xi)
             self._loop_times.append(scan.t_ns)
 
     def _emit(self, t_ns: int, xi: np.ndarray, cov3: np.ndarray) -> None:
@@ -206,18 +205,55 @@ class HectorLidar:
 
     def close(self) -> None:
         out = self.ctx.output_dir
-        if self.loops is not None and self._loop_times:
+        level = self.slam.grid.finest
+        if self.graph is not None and self._loop_times:
+            g = self.graph
             with self.ctx.task("loop_closure"):
-                self.optimized = self.loops.optimize()
-            self.ctx.count("loop_closures", self.loops.loops)
-            self.ctx.count("loop_closures_rejected_aliased", self.loops.rejected_ambiguous)
+                self.optimized = g.finish()
+            self.ctx.count("loop_closures", g.loops)
+            self.ctx.count("loop_closures_rejected_aliased", g.rejected_aliased)
+            self.ctx.count("loop_closures_rejected_inconsistent", g.rejected_inconsistent)
+            self.ctx.count("graph_aliased_steps", len(g.ambiguous_steps))
             if out is not None:
                 P = self.optimized
                 q = np.column_stack((np.zeros((len(P), 2)), np.sin(P[:, 2] / 2), np.cos(P[:, 2] / 2)))
                 write_tum(out / "trajectory_optimized.tum",
                           Trajectory.from_arrays(self._loop_times, np.column_stack((P[:, :2], np.zeros(len(P)))), q))
+            if self.c.write_map:
+                level = self._optimized_map().finest
         if out is None or not self.c.write_map or self.slam.xi is None:
             return
-        paths = write_map(self.slam.grid.finest, out, self.c.map_name)
-        self.map_files = [p.name for p in paths]
-        self.ctx.count("map_files_written", len(paths))
+        paths = write_map(level, out, self.c.map_name)
+        grid = OccupancyGrid(self.c.map_frame, level.res, level.origin.copy(), level.prob().astype(np.float32))
+        save_grid(out / f"{self.c.map_name}_grid.npz", grid)
+        save_session(out / f"{self.c.map_name}_session.json",
+                     MapSession(self.c.map_frame, grids={self.c.map_frame: f"{self.c.map_name}_grid.npz"}))
+        self.map_files = [p.name for p in paths] + [f"{self.c.map_name}_grid.npz", f"{self.c.map_name}_session.json"]
+        self.ctx.count("map_files_written", len(self.map_files))
+
+    def _optimized_map(self) -> MultiResGrid:
+        """The occupancy grid rebuilt from every scan at its loop-closed pose (finest level only)."""
+        assert self.graph is not None
+        c = self.c
+        grid = MultiResGrid(c.resolution_m, 1, c.initial_size_m, c.p_occupied, c.p_free, c.logodds_clamp)
+        sensor = self.T_body_laser[:2, 3]
+        for xi, pts in zip(self.graph.poses, self.graph.pts, strict=True):  # the graph's nodes
+            ends = transform_points(xi, pts)
+            origin = transform_points(xi, sensor[None, :])[0]
+            grid.integrate(origin, ends, np.ones(len(ends), bool))
+        return grid
+
+
+def graph_config(c: HectorConfig) -> GraphSlamConfig:
+    """The graph back end's settings from the node's schema."""
+    return GraphSlamConfig(
+        submap_scans=c.loop_submap_scans, window_m=c.search_window_m, window_rad=c.search_window_rad,
+        motion_penalty=c.search_motion_penalty, motion_window=c.motion_window,
+        free_space_weight=c.loop_free_space_weight, ambiguous_margin=c.loop_ambiguous_margin,
+        odo_sigma_m=c.loop_odometry_sigma_m, odo_sigma_rad=c.loop_odometry_sigma_rad,
+        loop_every=c.loop_every, loop_min_separation=c.loop_min_separation, loop_radius_m=c.loop_radius_m,
+        loop_radius_growth=c.loop_radius_growth, loop_window_m=c.loop_window_m, loop_window_rad=c.loop_window_rad,
+        loop_max_candidates=c.loop_max_candidates, loop_min_score=c.loop_min_score,
+        loop_min_margin=c.loop_min_margin, loop_sigma_m=c.loop_sigma_m, loop_sigma_rad=c.loop_sigma_rad,
+        loop_reject_sigma=c.loop_reject_sigma, final_pass=c.loop_final_pass,
+        node_distance_m=c.loop_node_distance_m, node_angle_rad=c.loop_node_angle_rad)
