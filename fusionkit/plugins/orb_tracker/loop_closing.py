@@ -10,9 +10,10 @@ ORB-SLAM's loop closer:
    with their covisible keyframes, and a group must be seen again by ``min_consistency`` consecutive
    keyframes (consistent groups share a keyframe) before it is tried.
 2. **Verification.**  Descriptor matches between the keyframe's and the candidate's map points give
-   3D-3D pairs; a RANSAC Sim3 (Umeyama on 3-point samples, inliers by reprojection in both images) is
-   accepted when ``min_inliers`` agree, then the points of the candidate's covisible group are
-   projected with that Sim3 and ``min_matches`` in all must be found.
+   3D-3D pairs; a RANSAC Sim3 (Umeyama on 3-point samples, inliers by reprojection in both images and
+   3D agreement) is accepted when ``min_inliers`` agree and they do not lie on one plane (an aliased
+   texture patch on another surface fits a Sim3 as well as a true revisit), then the points of the
+   candidate's covisible group are projected with that Sim3 and ``min_matches`` in all must be found.
 3. **Correction.**  The keyframe and its covisible keyframes are moved rigidly with the Sim3 (their
    points with them); the loop group's points are fused into them (duplicates merged); then a Sim3 pose
    graph (consecutive keyframes, covisibility edges of weight >= 100, all loop edges; the loop keyframe
@@ -51,13 +52,21 @@ log = logging.getLogger(__name__)
 Arr = NDArray[np.float64]
 
 
+def _flatness(P: Arr) -> float:
+    """Spread of points off their best-fit plane: smallest over largest principal standard deviation."""
+    if len(P) < 4:
+        return 0.0
+    sv = np.linalg.svd(P - P.mean(axis=0), compute_uv=False)
+    return float(sv[-1] / max(sv[0], 1e-12))
+
+
 class LoopCloser:
     """Detects loops on new keyframes and corrects the map (see the module docstring)."""
 
     def __init__(self, smap: SlamMap, camera: CameraModel, level_sigma2: Arr, db: KeyframeDatabase, *,
                  min_consistency: int = 3, min_inliers: int = 20, min_matches: int = 40,
                  exclude_recent_s: float = 3.0, covis_edge_min: int = 100, pgo_iterations: int = 20,
-                 scale_factor: float = 1.2,
+                 scale_factor: float = 1.2, min_depth_spread: float = 0.04,
                  stats: dict[str, int] | None = None,
                  record: Callable[[str, float, float], None] | None = None,
                  queued: Callable[[], list[Keyframe]] | None = None) -> None:
@@ -72,6 +81,7 @@ class LoopCloser:
         self.covis_edge_min = covis_edge_min
         self.pgo_iterations = pgo_iterations
         self.log_scale = float(np.log(scale_factor))
+        self.min_depth_spread = min_depth_spread
         self.stats = stats if stats is not None else {}
         self._record = record
         self._queued = queued
@@ -182,6 +192,12 @@ class LoopCloser:
                       S12 is not None, int(inl.sum()))
             if S12 is None:
                 continue
+            if _flatness(P1[inl]) < self.min_depth_spread:
+                # one planar patch: a texture repeated on another surface matches as consistently as a
+                # revisit (the simulator's room tiles one texture over every surface); a revisit sees
+                # several surfaces
+                self._count("loop_rejected_planar")
+                continue
             S_cw = S12 @ sim3_from_se3(T2)  # the keyframe's corrected pose
             with self.map.lock:
                 group = [c, *self.map.covisible(c, 10)]
@@ -191,7 +207,18 @@ class LoopCloser:
                 desc = self.map.desc[loop_pids].copy()
                 oct_l = self.map.ref_octave[loop_pids].copy()
                 dist_l = self.map.ref_dist[loop_pids].copy()  # loop-world units, as the pose below
-            n = self._count_projection_matches(kf, se3_from_sim3(S_cw), Xl, desc, oct_l, dist_l)
+            # refine the corrected pose on the loop's points found by projection (a wide search first,
+            # then the fusion's narrow one must find enough)
+            T_corr = se3_from_sim3(S_cw)
+            q, t = self._match_projected(kf, T_corr, Xl, desc, oct_l, dist_l, radius_px=10.0)
+            if len(q) >= self.min_matches // 2:
+                isig2 = 1.0 / self._sig2(kf.feats.octave[t])
+                T_opt, ok_pose = optimize_pose(T_corr, Xl[q], kf.feats.un[t], isig2, K)
+                if ok_pose.sum() >= self.min_matches // 2:
+                    T_corr = T_opt
+                    S_cw = Sim3(S_cw.s, T_corr[:3, :3], T_corr[:3, 3] * S_cw.s)
+            q, _ = self._match_projected(kf, T_corr, Xl, desc, oct_l, dist_l, radius_px=4.0)
+            n = len(q)
             log.debug("loop candidate %d: %d matches by projection", cid, n)
             if n >= self.min_matches:
                 self._count("loops_verified")
@@ -199,11 +226,6 @@ class LoopCloser:
             self._count("loop_rejected_projection")
         self._count("loop_rejected_geometry")
         return None
-
-    def _count_projection_matches(self, kf: Keyframe, T_c_w: Arr, X: Arr, desc: NDArray[np.uint8],
-                                  octv: NDArray[np.int64], ref_dist: Arr) -> int:
-        q, _ = self._match_projected(kf, T_c_w, X, desc, octv, ref_dist, radius_px=10.0)
-        return len(q)
 
     def _match_projected(self, kf: Keyframe, T_c_w: Arr, X: Arr, desc: NDArray[np.uint8],
                          octv: NDArray[np.int64], ref_dist: Arr,

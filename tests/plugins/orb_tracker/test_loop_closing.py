@@ -1,6 +1,6 @@
 """Loop closing on a short synthetic loop: a map built as a drifting monocular SLAM would build it.
 
-Landmarks on the walls of a round room each carry an ORB-like descriptor (seen again with a few bits
+Landmarks on the wall and floor of a round room each carry an ORB-like descriptor (seen again with a few bits
 flipped).  Keyframes walk 1.15 laps of a circle, looking out.  Their estimated poses drift in yaw,
 position and scale with time; a point is created by the first keyframe that sees it, in that
 keyframe's drifted frame, so the second lap re-creates duplicates of the first lap's points instead of
@@ -36,8 +36,11 @@ class FakeCamera:
 def _look_out(theta: float, radius: float) -> np.ndarray:
     """T_w_c of a camera on a circle at angle theta, optical axis pointing away from the centre."""
     c = np.array([radius * np.cos(theta), radius * np.sin(theta), 1.6])
-    z = np.array([np.cos(theta), np.sin(theta), 0.0])
-    y = np.array([0.0, 0.0, -1.0])
+    z = np.array([np.cos(theta), np.sin(theta), -0.35])  # looking out and a little down
+    z /= np.linalg.norm(z)
+    down = np.array([0.0, 0.0, -1.0])
+    y = down - (down @ z) * z
+    y /= np.linalg.norm(y)
     x = np.cross(y, z)
     T = np.eye(4)
     T[:3, :3] = np.stack([x, y, z], axis=1)
@@ -52,6 +55,9 @@ def synthetic_loop(n_kf: int = 70, laps: float = 1.15, drift: bool = True,
     n_lm = 5000
     ang = rng.uniform(0, 2 * np.pi, n_lm)
     lm = np.stack([4.0 * np.cos(ang), 4.0 * np.sin(ang), rng.uniform(0.2, 3.0, n_lm)], axis=1)
+    floor = rng.random(n_lm) < 0.4  # the floor of the round room
+    r = 4.0 * np.sqrt(rng.uniform(0.05, 1.0, n_lm))
+    lm[floor] = np.stack([r * np.cos(ang), r * np.sin(ang), np.zeros(n_lm)], axis=1)[floor]
     lm_desc = rng.integers(0, 256, (n_lm, 32), dtype=np.uint8)
     smap = SlamMap()
     truth: list[np.ndarray] = []
@@ -75,7 +81,8 @@ def synthetic_loop(n_kf: int = 70, laps: float = 1.15, drift: bool = True,
         flip = rng.integers(0, 32, (len(seen), 3))
         for j in range(3):
             desc[np.arange(len(seen)), flip[:, j]] ^= np.uint8(1 << int(rng.integers(8)))
-        octave = np.zeros(len(seen), np.int32)
+        # the pyramid level an ORB detector finds a corner at: coarser when the surface is nearer
+        octave = np.clip(np.round(np.log(6.0 / z[seen]) / np.log(1.2)), 0, 7).astype(np.int32)
         feats = Features(un.copy(), un, octave, np.ones(len(seen), np.float32), desc, np.zeros(len(seen), np.float32))
         kf = Keyframe(smap.new_keyframe_id(), int(k * 0.5e9), T_c_w_est, feats, -np.ones(len(seen), dtype=np.int64))
         smap.add_keyframe(kf)
@@ -97,7 +104,8 @@ def synthetic_loop(n_kf: int = 70, laps: float = 1.15, drift: bool = True,
             smap.visible[ids] = 1
             smap.found[ids] = 1
             smap.first_kf[ids] = kf.id
-            smap.ref_dist[ids] = 3.0
+            smap.ref_dist[ids] = np.linalg.norm(lm[seen[ni]] - T_w_c[:3, 3], axis=1) * D.s
+            smap.ref_octave[ids] = octave[ni]
             smap.obs.extend({} for _ in ids)
             smap.n += len(ni)
             kf.point_ids[ni] = ids
