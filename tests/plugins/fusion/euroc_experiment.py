@@ -26,8 +26,10 @@ AVG_N = 10  #: IMU moving average, samples
 #: accelerometer white noise used by the filter, m/s^2/sqrt(Hz): the rotors shake the IMU (accel-norm std 0.3
 #: m/s^2 on the ground, 1.4-2.2 in flight, at 200 Hz, far above the datasheet's 2e-3), but the shaking
 #: integrates away: the IMU's velocity increments against the OpenVINS truth (its biases removed) differ by
-#: 0.010 m/s^2/sqrt(Hz) over 1 s windows and 0.005 over 5 s (truth errors included), so 0.005
-ACC_N = 0.005
+#: 0.010 m/s^2/sqrt(Hz) over 1 s windows and 0.005 over 5 s (truth errors included).  0.005 makes the scale
+#: converge a little sooner (19-26 s after motion over seeds 0-3) but drift to +1.7 % by 145 s; 0.02 keeps
+#: the whole flight within 0.6 %
+ACC_N = 0.02
 BASELINE_M: float | None = None  #: init.scale_baseline_m (None: tie the map at its first pose)
 SCALE_RW = 1e-4  #: scale random walk, (visual units per metre)/sqrt(s)
 SCALE = 0.37  #: visual units per metre of the stand-in tracker
@@ -35,8 +37,10 @@ ACC_RW = 3.0e-3  #: accelerometer bias random walk used by the filter, m/s^3/sqr
 ITER = 1  #: EKF iterations per update (1: plain EKF)
 S0 = 1.0  #: initial scale, visual units per metre
 S0_STD = 1.0  #: its sigma
+BA0_STD = 0.1  #: initial accelerometer-bias sigma, m/s^2
 STILL_MODEL = "velocity"  #: init.visual_still_model ("zupt": the older zero-velocity update)
-ROT_STD = 0.01  #: rotation sigma given to the filter for the visual poses, rad (the noise added)
+ROT_STD = 0.03  #: rotation sigma given to the filter for the visual poses, rad (0.01 is added; the truth's own
+#: rotation error comes on top: orientation NEES 56 even at 0.03)
 
 
 @dataclass
@@ -67,6 +71,7 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
         "max_visual_maps": 1, "imu_average_samples": AVG_N, "scale_random_walk": SCALE_RW,
         "init": {"mode": "static", "static_samples": 200, "visual_still_window_s": STILL_S,
                  "scale": S0, "scale_std": S0_STD, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01,
+                 "accel_bias_std_m_s2": BA0_STD,
                  "scale_baseline_m": BASELINE_M, "visual_still_model": STILL_MODEL},
         "sources": {"pose_vis": {"model": "visual_pose", "measures": MEASURES,
                                  "position_std_m": 0.01, "rotation_std_rad": ROT_STD}},
