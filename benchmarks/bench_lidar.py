@@ -77,6 +77,9 @@ def main() -> None:
     ap.add_argument("--logs", default="intel,freiburg-079,csail", help="CARMEN logs to run, comma separated")
     ap.add_argument("--out", type=Path, default=None,
                     help="CARMEN only: write each log's map files and trajectory_optimized.tum into OUT/LOG")
+    ap.add_argument("--graph-only", action="store_true",
+                    help="CARMEN only: run the graph back end (GraphSlam, the YAML's loop_* settings) alone on the "
+                         "scans, every scan a node, started at the first reference pose; no Hector front end")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="CARMEN only: override a hector parameter of configs/lidar_hector.yaml (YAML value)")
     args = ap.parse_args()
@@ -103,7 +106,10 @@ def main() -> None:
     for name, tt, err in rows:
         print(f"{name:32s} {n / tt:9.1f} {t / tt:14.2f} {err:16.4f}")
     if args.carmen is not None:
-        carmen(args.carmen, args.logs.split(","), args.odometry_noise, args.set, args.out)
+        if args.graph_only:
+            graph_only(args.carmen, args.logs.split(","), args.set, args.out)
+        else:
+            carmen(args.carmen, args.logs.split(","), args.odometry_noise, args.set, args.out)
 
 
 def carmen(folder: Path, logs: list[str], odometry_noise: float | None, overrides: list[str],
@@ -168,6 +174,57 @@ def carmen(folder: Path, logs: list[str], odometry_noise: float | None, override
                       f"ATE RMSE {np.sqrt(np.mean(opt**2)):.3f} m (max {opt.max():.3f})")
         print(f"{name}: {len(out)} scans, streamed ATE RMSE {np.sqrt(np.mean(err**2)):.3f} m "
               f"(max {err.max():.3f}), {len(out) / dt:.1f} scans/s{extra}")
+
+
+def graph_only(folder: Path, logs: list[str], overrides: list[str], out_root: Path | None = None) -> None:
+    import yaml
+
+    from fusionkit.core.node import NodeContext
+    from fusionkit.plugins.carmen.config import CarmenConfig
+    from fusionkit.plugins.carmen.reader import CarmenReader
+    from fusionkit.plugins.hector_lidar.graphslam import GraphSlam
+    from fusionkit.plugins.hector_lidar.node import HectorLidar, graph_config
+
+    cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "configs" / "lidar_hector.yaml").read_text())
+    params = cfg["nodes"]["hector"]["params"]
+    for item in overrides:
+        key, _, value = item.partition("=")
+        params[key] = yaml.safe_load(value)
+    config = HectorConfig(**{**params, "write_map": False})
+    for name in logs:
+        reader = CarmenReader(str(folder / f"{name}-corrected.log.gz"), CarmenConfig())
+        ctx = NodeContext("hector", lambda port, rec: None)
+        for parent, child, T in reader.frames():
+            ctx.tree.set_static(parent, child, T)
+        node = HectorLidar("hector", config, ctx)  # only for its scan-to-points conversion
+        ref = list(reader.iter_stream("scan_pose"))
+        xy_yaw = np.array([[p.p_m[0], p.p_m[1], 2 * np.arctan2(p.quat_xyzw[2], p.quat_xyzw[3])] for p in ref])
+        g = GraphSlam(graph_config(config), initial_pose=xy_yaw[0])
+        t0 = time.perf_counter()
+        for scan in reader.iter_stream("laser"):
+            pts = node._points(scan)
+            assert pts is not None
+            g.add(pts[:, :2])
+        t1 = time.perf_counter()
+        P = g.finish()
+        online = time.perf_counter() - t0
+        err = ate_errors(P[:, :2], xy_yaw[:, :2])
+        print(f"{name} (graph back end alone): {len(P)} scans, ATE RMSE {np.sqrt(np.mean(err**2)):.3f} m "
+              f"(max {err.max():.3f}); {g.loops} closures, {g.rejected_inconsistent} removed, "
+              f"{len(g.ambiguous_steps)} aliased steps ({g.swapped_steps} swapped); "
+              f"{len(P) / (t1 - t0):.1f} scans/s online, finish {online - (t1 - t0):.1f} s")
+        if out_root is not None:  # the map rebuilt from the loop-closed poses, and the poses (x y yaw)
+            from fusionkit.plugins.hector_lidar.mapio import write_map
+            from fusionkit.plugins.hector_lidar.matcher import transform_points
+
+            run_dir = out_root / f"{name}_graph_only"
+            run_dir.mkdir(parents=True, exist_ok=True)
+            grid = MultiResGrid(config.resolution_m, 1, config.initial_size_m, config.p_occupied, config.p_free,
+                                config.logodds_clamp)
+            for xi, pts in zip(g.poses, g.pts, strict=True):
+                grid.integrate(xi[:2], transform_points(xi, pts), np.ones(len(pts), bool))
+            write_map(grid.finest, run_dir, "map")
+            np.savetxt(run_dir / "poses_xy_yaw.txt", P, fmt="%.6f")
 
 
 def ate_errors(E: np.ndarray, R: np.ndarray) -> np.ndarray:

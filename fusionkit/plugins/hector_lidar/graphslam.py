@@ -69,7 +69,7 @@ class GraphSlamConfig:
     free_space_weight: float = 0.0
     free_space_margin_m: float = 0.3
     ambiguous_margin: float = 0.06
-    ambiguous_alternatives: int = 4
+    ambiguous_alternatives: int = 2
     ambiguous_mode: str = "mixture"  # "mixture": rivals as alternative measurements; "inflate": wide sigma
     ambiguous_sigma_m: float = 0.5
     ambiguous_sigma_rad: float = 0.2
