@@ -48,14 +48,11 @@ def match_for_init(ref: Features, cur: Features, window_px: float = 100.0) -> tu
     if len(ref) < 8 or len(cur) < 8:
         z = np.zeros(0, dtype=np.intp)
         return z, z
-    # candidate pairs within the window (k-d trees, not the dense N x N distances), in row-major order
+    # candidate pairs within the window (k-d trees, not the dense N x N distances)
     pairs = cKDTree(ref.un).sparse_distance_matrix(cKDTree(cur.un), window_px, output_type="ndarray")
     qi, ti = pairs["i"].astype(np.intp), pairs["j"].astype(np.intp)
-    d2 = ((ref.un[qi] - cur.un[ti]) ** 2).sum(1)
-    keep = (d2 < window_px**2) & (np.abs(ref.octave[qi] - cur.octave[ti]) <= 1)
-    qi, ti = qi[keep], ti[keep]
-    order = np.lexsort((ti, qi))
-    return match_pairs(ref.desc, cur.desc, qi[order], ti[order], ratio=0.9, max_dist=50)
+    keep = (pairs["v"] < window_px) & (np.abs(ref.octave[qi] - cur.octave[ti]) <= 1)
+    return match_pairs(ref.desc, cur.desc, qi[keep], ti[keep], ratio=0.9, max_dist=50)
 
 
 def _homography_errors(H: Arr, x1: Arr, x2: Arr) -> tuple[Arr, Arr]:

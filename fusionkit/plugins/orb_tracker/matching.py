@@ -112,12 +112,13 @@ def match_pairs(desc_q: NDArray[np.uint8], desc_t: NDArray[np.uint8], qi: IntArr
     """Best match per query among the candidate pairs ``(qi[k], ti[k])`` (a sparse mask), ratio-tested.
 
     Cheaper than a masked brute force when few pairs are allowed: only those distances are computed.
+    The pairs may come in any order (equal distances go to the lower train index).
     """
     empty = np.zeros(0, dtype=np.intp)
     if len(qi) == 0:
         return empty, empty
     d = hamming(desc_q[qi], desc_t[ti])
-    order = np.lexsort((d, qi))
+    order = np.lexsort((ti, d, qi))
     qs, ts, ds = qi[order], ti[order], d[order]
     first = np.ones(len(qs), dtype=bool)
     first[1:] = qs[1:] != qs[:-1]
