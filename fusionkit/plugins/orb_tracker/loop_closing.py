@@ -14,6 +14,8 @@ ORB-SLAM's loop closer:
    3D agreement) is accepted when ``min_inliers`` agree and they do not lie on one plane (an aliased
    texture patch on another surface fits a Sim3 as well as a true revisit), then the points of the
    candidate's covisible group are projected with that Sim3 and ``min_matches`` in all must be found.
+   The correction may not move the keyframe by more than ``max_drift`` times the path travelled since
+   the loop keyframe (10 %: more than a tracker that kept tracking drifts).
 3. **Correction.**  The keyframe and its covisible keyframes are moved rigidly with the Sim3 (their
    points with them); the loop group's points are fused into them (duplicates merged); then a Sim3 pose
    graph (consecutive keyframes, covisibility edges of weight >= 100, all loop edges; the loop keyframe
@@ -31,7 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from fusionkit.core.frames import Sim3
+from fusionkit.core.frames import Sim3, inv_se3
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.matching import TH_LOW, match_brute_force, match_windowed
 from fusionkit.plugins.orb_tracker.optimize import optimize_pose, project_points
@@ -66,7 +68,7 @@ class LoopCloser:
     def __init__(self, smap: SlamMap, camera: CameraModel, level_sigma2: Arr, db: KeyframeDatabase, *,
                  min_consistency: int = 3, min_inliers: int = 20, min_matches: int = 40,
                  exclude_recent_s: float = 3.0, covis_edge_min: int = 100, pgo_iterations: int = 20,
-                 scale_factor: float = 1.2, min_depth_spread: float = 0.04,
+                 scale_factor: float = 1.2, min_depth_spread: float = 0.04, max_drift: float = 0.1,
                  stats: dict[str, int] | None = None,
                  record: Callable[[str, float, float], None] | None = None,
                  queued: Callable[[], list[Keyframe]] | None = None) -> None:
@@ -82,6 +84,7 @@ class LoopCloser:
         self.pgo_iterations = pgo_iterations
         self.log_scale = float(np.log(scale_factor))
         self.min_depth_spread = min_depth_spread
+        self.max_drift = max_drift
         self.stats = stats if stats is not None else {}
         self._record = record
         self._queued = queued
@@ -221,6 +224,13 @@ class LoopCloser:
             n = len(q)
             log.debug("loop candidate %d: %d matches by projection", cid, n)
             if n >= self.min_matches:
+                moved = float(np.linalg.norm(S_cw.inverse().t - inv_se3(T1)[:3, 3]))
+                path = self._path_length(c.id, kf.id)
+                if moved > self.max_drift * path:
+                    # more drift than a tracker that kept tracking makes: an aliased place
+                    log.debug("loop candidate %d: correction %.3f over a path of %.3f refused", cid, moved, path)
+                    self._count("loop_rejected_drift")
+                    continue
                 self._count("loops_verified")
                 return c, S_cw, loop_pids
             self._count("loop_rejected_projection")
@@ -248,6 +258,14 @@ class LoopCloser:
         q, t = match_windowed(uv[inside], desc[inside], kf.feats, radius, oct_lo=o - 1, oct_hi=o + 1,
                               max_dist=TH_LOW, ratio=0.8)
         return inside[q], t
+
+    def _path_length(self, a: int, b: int) -> float:
+        """Distance travelled between keyframes ``a`` and ``b`` along the good keyframes (map units)."""
+        with self.map.lock:
+            lo, hi = min(a, b), max(a, b)
+            c = np.array([k.centre_w for k in sorted(self.map.good_keyframes(), key=lambda k: k.id)
+                          if lo <= k.id <= hi])
+        return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) if len(c) > 1 else 0.0
 
     # ---- correction
     def _correct(self, kf: Keyframe, loop_kf: Keyframe, S_cw: Sim3, loop_pids: NDArray[np.int64]) -> None:
