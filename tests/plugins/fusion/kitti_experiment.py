@@ -4,7 +4,7 @@ The GPS file holds RTK-grade positions in a local level frame; the truth is KITT
 poses, 10 Hz, times in KITTI_00_gt_times.txt from 0).  ATE: SE(3) Umeyama alignment only (no scale),
 computed with evo.  Run from the repo root::
 
-    .venv/bin/python tests/plugins/fusion/kitti_experiment.py [seconds] [gps_noise_m] [outage_start_s|-] [nhc_std_m_s]
+    .venv/bin/python tests/plugins/fusion/kitti_experiment.py [seconds] [gps_noise_m] [outage_start_s|-] [nhc|off]
 """
 
 from __future__ import annotations
@@ -30,9 +30,14 @@ GPS_STD_MIN_M = 0.3  #: GPS sigma given to the filter when no noise is added (RT
 #: KITTI's camera 0 in the IMU (OXTS) frame, m: KITTI raw 2011_10_03 calib_imu_to_velo.txt (T_velo_imu) and
 #: odometry sequence 00 calib.txt ``Tr`` (T_cam0_velo), published calibration; the truth holds camera-0 poses
 P_IMU_CAM0 = np.array([1.10224, -0.31907, 0.74607])
-#: a car's non-holonomic constraint: the body's lateral and vertical velocity at the IMU are zero up to this
-#: sigma, m/s (turning and the IMU's 1 m ahead of the rear axle give some), fused at 10 Hz; None: off
-NHC_STD_M_S: float | None = None
+#: a car's non-holonomic constraint: the body's velocity across the direction of travel is zero up to this
+#: sigma, m/s, fused at 10 Hz; None: off
+NHC_STD_M_S: float | None = 0.1
+#: with the constraint: learn the direction of travel in the IMU frame from the filter's own body velocity
+#: (median over the first NHC_CAL_S s with GPS, above 3 m/s) and constrain only the velocity across it
+NHC_CAL_S: float | None = 90.0
+#: fuse the constraint only while no fix has come for this long, s (a fallback for GPS outages); None: always
+NHC_WITHOUT_GPS_S: float | None = 1.5
 GPS_DT_S = 0.0  #: added to each fix's time stamp before the filter sees it, s (a fix latency to compensate)
 ACC_N = 0.05  #: m/s^2/sqrt(Hz)
 GYR_N = 5e-4  #: rad/s/sqrt(Hz)
@@ -110,13 +115,16 @@ def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float 
         "sources": {"pose_gps": {"model": "position", "measures": ["x", "y", "z"], "position_std_m": std,
                                  "timeout_s": 2.5, "max_consecutive_rejections": 3},
                     **({} if NHC_STD_M_S is None else {"twist_nhc": {
-                        "model": "velocity", "measures": ["vy", "vz"], "velocity_frame": "body",
-                        "velocity_std_m_s": NHC_STD_M_S, "gate_probability": 1.0}})},
+                        "model": "velocity", "measures": ["vy", "vz"] if NHC_CAL_S is None else ["vx", "vy", "vz"],
+                        "velocity_frame": "body", "velocity_std_m_s": NHC_STD_M_S, "gate_probability": 1.0,
+                        "use_record_covariance": NHC_CAL_S is not None}})},
     })
     out: list[tuple[str, Record]] = []
     ctx = NodeContext("fusion", lambda port, rec: out.append((port, rec)))
     node = FusionEkf("fusion", cfg, ctx)
     ns = 1e9
+    fwd: np.ndarray | None = None  # learnt direction of travel in the IMU frame (NHC_CAL_S)
+    t_fix = -np.inf  # time of the last fix fed, s
     kept = []
     j = 0
     for k_imu, row in enumerate(imu[2:], start=1):  # the first two rows straddle a 1.9 s gap
@@ -130,12 +138,19 @@ def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float 
                                                       gps_noisy[j, 1:4].copy(), np.array([0, 0, 0, 1.0]), "enu",
                                                       "gps"))
                 kept.append(j)
+                t_fix = tg
             j += 1
         node.process("imu", ImuSample(round((t - t0) * ns), row[5:8].copy(), row[2:5].copy()))
-        if NHC_STD_M_S is not None and k_imu % 10 == 0:
-            node.process("twist_nhc", TwistEstimate(round((t - t0) * ns), np.zeros(3), np.zeros(3), "imu", "imu"))
+        gps_gone = NHC_WITHOUT_GPS_S is None or t - t0 - t_fix > NHC_WITHOUT_GPS_S
+        if NHC_STD_M_S is not None and k_imu % 10 == 0 and (gps_gone or (NHC_CAL_S is not None and fwd is None)):
+            if NHC_CAL_S is None:
+                node.process("twist_nhc", TwistEstimate(round((t - t0) * ns), np.zeros(3), np.zeros(3), "imu",
+                                                        "imu"))
+            else:
+                fwd = _nhc_step(node, out, t - t0, fwd, NHC_STD_M_S, NHC_CAL_S)
     node.close()
-    fused = [(rec.t_ns / ns, rec.p_m, rec.quat_xyzw) for port, rec in out if port == "map"]
+    fused = [(rec.t_ns / ns, rec.p_m, rec.quat_xyzw) for port, rec in out
+             if port == "map" and isinstance(rec, PoseEstimate)]
     tf = np.array([f[0] for f in fused])
     pf = np.array([f[1] for f in fused])
     Rf = Rotation.from_quat([f[2] for f in fused]).as_matrix()
@@ -144,9 +159,9 @@ def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float 
     # each trajectory with its own clock offset to the truth (0.01 s steps around SOURCE.md's -0.6 s): the fixes
     # are 1.1 m behind camera 0, which at driving speed looks like a time shift of about 0.13 s
     ate_f, n_f, s_f, r_al, e_al = _best_ate(ref, tf, pc, shift)
-    ate_imu = _best_ate(ref, tf, pf, shift)[0]
     g_idx = np.array([k for k in range(len(gps)) if gps[k, 0] - t0 <= seconds])
     ate_g, n_g, s_g, *_ = _best_ate(ref, gps[g_idx, 0] - t0, gps_noisy[g_idx, 1:4], shift)
+    ate_imu = _ate(ref, _traj(tf + s_g, pf))[0]  # the fused IMU point at the fixes' clock offset
     outage_err = None
     if outage_start_s is not None:
         err = np.linalg.norm(r_al.positions_xyz - e_al.positions_xyz, axis=1)
@@ -157,14 +172,44 @@ def run(gtsam: Path, evo_data: Path, seconds: float = 470.0, gps_noise_m: float 
                        Rf)
 
 
+def _nhc_step(node: FusionEkf, out: list[tuple[str, Record]], t_s: float, fwd: np.ndarray | None, std: float,
+              cal_s: float) -> np.ndarray | None:
+    """Learn the direction of travel ``f`` (IMU frame) until ``cal_s``, then fuse ``v ∥ f``: the measured
+    body velocity is the estimate's component along ``f``, noise ``std`` across ``f`` and 100 m/s along it."""
+    if t_s < cal_s or fwd is None:
+        if t_s >= cal_s:
+            v = np.array([rec.linear_m_s for port, rec in out
+                          if port == "twist" and isinstance(rec, TwistEstimate) and rec.linear_m_s[0] > 3.0])
+            if len(v):
+                yaw = float(np.median(np.arctan2(v[:, 1], v[:, 0])))
+                pitch = float(np.median(np.arctan2(v[:, 2], v[:, 0])))
+                f = np.array([1.0, np.tan(yaw), np.tan(pitch)])
+                return f / np.linalg.norm(f)
+        return fwd
+    twists = [rec for port, rec in out[-20:] if port == "twist" and isinstance(rec, TwistEstimate)]
+    if not twists:
+        return fwd
+    v_b = np.asarray(twists[-1].linear_m_s)
+    cov = 100.0**2 * np.outer(fwd, fwd) + std**2 * (np.eye(3) - np.outer(fwd, fwd))
+    node.process("twist_nhc", TwistEstimate(round(t_s * 1e9), fwd * float(fwd @ v_b), np.zeros(3), "imu", "imu",
+                                            cov))
+    return fwd
+
+
 def _best_ate(ref: PoseTrajectory3D, t_s: np.ndarray, p: np.ndarray,
               around_s: float) -> tuple[float, int, float, PoseTrajectory3D, PoseTrajectory3D]:
-    """The SE(3)-aligned ATE at the best clock offset within 0.25 s of ``around_s`` (0.01 s steps)."""
+    """The SE(3)-aligned ATE at the best clock offset within 0.25 s of ``around_s``: 0.05 s steps, then
+    0.01 s steps around the best of those."""
     best: tuple[float, int, float, PoseTrajectory3D, PoseTrajectory3D] | None = None
-    for s in np.round(np.arange(around_s - 0.25, around_s + 0.2501, 0.01), 2):
-        rmse, n, r_al, e_al = _ate(ref, _traj(t_s + s, p))
-        if best is None or rmse < best[0]:
-            best = (rmse, n, float(s), r_al, e_al)
+    coarse = np.round(np.arange(around_s - 0.25, around_s + 0.2501, 0.05), 2)
+    for grid in (coarse, None):
+        if grid is None:
+            assert best is not None
+            grid = np.round(best[2] + np.arange(-0.04, 0.0401, 0.01), 2)
+        for s in grid:
+            rmse, n, r_al, e_al = _ate(ref, _traj(t_s + s, p))
+            if best is None or rmse < best[0]:
+                best = (rmse, n, float(s), r_al, e_al)
     assert best is not None
     return best
 
@@ -175,8 +220,8 @@ if __name__ == "__main__":
     secs = float(sys.argv[1]) if len(sys.argv) > 1 else 470.0
     noise = float(sys.argv[2]) if len(sys.argv) > 2 else 0.0
     outage = float(sys.argv[3]) if len(sys.argv) > 3 and sys.argv[3] != "-" else None
-    if len(sys.argv) > 4:
-        NHC_STD_M_S = float(sys.argv[4])
+    if len(sys.argv) > 4:  # sigma of the constraint, m/s, or "off"
+        NHC_STD_M_S = None if sys.argv[4] == "off" else float(sys.argv[4])
     w0 = time.perf_counter()
     r = run(Path("../shared/data/kitti_imu_gps_gtsam"), Path("../shared/data/evo_test_data"), secs, noise, outage)
     print(f"{secs:.0f} s, GPS noise {noise} m, outage {outage}: {time.perf_counter() - w0:.1f} s wall; "

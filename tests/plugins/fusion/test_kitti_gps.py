@@ -31,3 +31,13 @@ def test_fused_beats_the_gps_fixes(shared_data: Callable[[str], Path], gps_noise
     assert r.n_fused > 9 * r.n_gps
     assert r.ate_fused_m < ratio * r.ate_gps_m, (r.ate_fused_m, r.ate_gps_m)
     assert r.counters.get("pose_gps_rejected", 0) < 0.05 * r.counters["pose_gps_accepted"]
+
+
+def test_30_s_gps_outage_with_the_non_holonomic_fallback(shared_data: Callable[[str], Path]) -> None:
+    """Fixes withheld for 30 s from 100 s: with the direction of travel learnt while GPS was there and the
+    non-holonomic constraint fused once fixes stop, the error stays small (measured 1.42 m over this 200 s
+    run; 3.23 m without the constraint)."""
+    r = experiment.run(shared_data("kitti_imu_gps_gtsam"), shared_data("evo_test_data"), seconds=200.0,
+                       outage_start_s=100.0)
+    assert r.outage_max_err_m is not None and r.outage_max_err_m < 2.5, r.outage_max_err_m
+    assert r.counters.get("twist_nhc_accepted", 0) > 200  # 10 Hz through the outage
