@@ -77,7 +77,7 @@ def main() -> None:
     ap.add_argument("--start", type=int, default=60)
     ap.add_argument("--black", type=int, default=20, help="black frames in the second lap")
     ap.add_argument("--runs", nargs="+", default=["baseline", "loop", "black", "localization"])
-    ap.add_argument("--no-culling", action="store_true", help="keyframe_culling: false in every run")
+    ap.add_argument("--culling", action="store_true", help="keyframe_culling: true in every run")
     a = ap.parse_args()
     for pattern in a.patterns:
         bench_pattern(pattern, a)
@@ -128,7 +128,7 @@ def bench_pattern(pattern: str, a: argparse.Namespace) -> None:
                 continue
             lap1 = idx[: (ends[0] - a.start) if ends else len(idx) // 2]
             poses, node, wall = run(w, lap1, set(), mode="localization", map_load=str(mapfile),
-                                    keyframe_culling=not a.no_culling)
+                                    keyframe_culling=a.culling)
             ok = [p for p in poses if p.status == "ok"]
             est = np.array([p.p_m for p in ok])
             ref = np.array([P[t_to_i[p.t_ns]] for p in ok])
@@ -140,7 +140,7 @@ def bench_pattern(pattern: str, a: argparse.Namespace) -> None:
                   f"keyframes {len(node.tracker.map.good_keyframes())} (map unchanged)  "
                   f"ATE {e_own:.3f} m (own Sim3), {e_map:.3f} m (SLAM run's alignment)  wall {wall:.0f} s")
             continue
-        params: dict[str, Any] = {"keyframe_culling": not a.no_culling}
+        params: dict[str, Any] = {"keyframe_culling": a.culling}
         bl: set[int] = set()
         if name == "baseline":
             params["loop_closing"] = False

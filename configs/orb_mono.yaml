@@ -48,7 +48,8 @@ nodes:
       ba_iterations: 15                # Levenberg-Marquardt iterations per local BA
       triangulation_neighbours: 12     # covisible keyframes searched for new map points (wider baselines:
                                        # 6 let the scale collapse in fast turns of the room walk)
-      keyframe_culling: true           # drop keyframes whose points are 90 % seen by 3 others (ORB-SLAM's rule)
+      keyframe_culling: false          # drop keyframes whose points are 90 % seen by 3 others (ORB-SLAM's rule);
+                                       # off: with it the room walks' loop corrections came out worse
       keyframe_culling_ratio: 0.9
       vocabulary: null                 # bag-of-words vocabulary .npz (null: the one shipped with fusionkit)
       loop_closing: true               # place recognition, Sim3 check, Sim3 pose graph, in the back end

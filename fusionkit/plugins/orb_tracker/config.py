@@ -82,9 +82,11 @@ class OrbTrackerConfig(StrictModel):
     ba_window: int = Field(12, ge=2, description="Keyframes optimized by local bundle adjustment")
     ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
     triangulation_neighbours: int = Field(12, ge=1, description="Covisible keyframes searched for new map points")
-    keyframe_culling: bool = Field(True, description="Take out keyframes whose map points are at least "
-                                                     "`keyframe_culling_ratio` seen by 3 other keyframes at a "
-                                                     "similar scale (ORB-SLAM's rule)")
+    keyframe_culling: bool = Field(False, description="Take out keyframes whose map points are at least "
+                                                      "`keyframe_culling_ratio` seen by 3 other keyframes at a "
+                                                      "similar scale (ORB-SLAM's rule).  Off by default: with it "
+                                                      "the loop corrections of the simulated room walks came out "
+                                                      "worse (benchmarks/bench_orb_loop.py)")
     keyframe_culling_ratio: float = Field(0.9, gt=0, le=1, description="Redundant-point fraction that culls a "
                                                                      "keyframe (fraction)")
     # --- place recognition and loop closing
