@@ -52,6 +52,8 @@ nodes:
                                        # older scans, verified and optimised with a robust loss;
                                        # DIR/trajectory_optimized.tum at the end (trajectory.tum keeps the
                                        # poses as streamed); other loop_* keys: `fusionkit schema hector_lidar`
+      loop_node_distance_m: 0.0        # every scan a graph node (no motion filter; for dense logs such as
+                                       # Freiburg 079, 0.3 m makes the graph ~3x smaller and faster)
       write_map: true                  # map.pgm / map.yaml / map.png in the run directory
       map_frame: map                   # poses are T_map_base_link
       body_frame: base_link            # the robot's frame
