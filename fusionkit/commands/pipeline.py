@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from importlib import resources
@@ -18,6 +19,9 @@ def register(sub: Any) -> None:
     p.add_argument("--input", "-i", required=True, help="recording: a folder, a bag, a log, or synthetic:walk")
     p.add_argument("--output", "-o", required=True, help="run directory (trajectory.tum, run.json, ...)")
     p.add_argument("--profile", action="store_true", help="record per-node task timings (profile.csv)")
+    p.add_argument("--blas-threads", type=int, default=1, metavar="N",
+                   help="threads for numpy/scipy's BLAS and OpenMP pools (default 1: the pipeline's own threads "
+                        "already share the cores; 0 leaves the libraries' defaults)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
     p.set_defaults(func=cmd_run)
 
@@ -40,10 +44,24 @@ def register(sub: Any) -> None:
     p.set_defaults(func=cmd_schema)
 
 
+def _thread_limits(n: int) -> contextlib.AbstractContextManager[object]:
+    """Cap the BLAS/OpenMP pools (threadpoolctl): spinning pool threads compete with the pipeline's own."""
+    if n < 0:
+        raise ConfigError(f"--blas-threads: expected 0 (library default) or a positive count, got {n}")
+    if n == 0:
+        return contextlib.nullcontext()
+    import numpy  # noqa: F401  (load the BLAS library so that its pool can be limited)
+    import scipy.linalg  # noqa: F401
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=n)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from fusionkit.runner import run_pipeline
 
-    res = run_pipeline(args.config, args.input, args.output, progress=not args.quiet, profile=args.profile)
+    with _thread_limits(args.blas_threads):
+        res = run_pipeline(args.config, args.input, args.output, progress=not args.quiet, profile=args.profile)
     if not args.quiet:
         _print_summary(res.summary, Path(args.output))
     return 0
