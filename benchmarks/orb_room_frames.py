@@ -5,13 +5,14 @@ Rendering is slow (about 0.3-0.9 s a frame on a loaded machine), so a walk's fra
 frame times, the exact camera poses ``T_world_cam`` and the camera calibration) and read back on the
 next run.  Run it alone to fill the cache::
 
-    .venv/bin/python benchmarks/orb_room_frames.py --pattern square_cw --seconds 40 --cache /tmp/orb_room
+    .venv/bin/python benchmarks/orb_room_frames.py --pattern square_cw --seconds 40 --cache runs/orb_room
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -72,7 +73,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--start", type=int, default=0)
     ap.add_argument("--stop", type=int, default=None)
-    ap.add_argument("--cache", default="/tmp/orb_room")
+    ap.add_argument("--cache", default=str(Path(tempfile.gettempdir()) / "orb_room"))
     a = ap.parse_args()
     w = walk(a.pattern, a.seconds, a.cache, seed=a.seed, scenario=a.scenario, start=a.start, stop=a.stop)
     print(f"{w.folder}: {len(w)} frames")

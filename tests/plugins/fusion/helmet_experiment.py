@@ -2,10 +2,10 @@
 
 Render a walk once, then track and fuse it as often as needed::
 
-    fusionkit simulate --pattern square_cw --output /tmp/vio/square_cw --set lidar.enabled=false
-    .venv/bin/python tests/plugins/fusion/helmet_experiment.py track /tmp/vio/square_cw /tmp/vio/sq.pkl
-    .venv/bin/python tests/plugins/fusion/helmet_experiment.py fuse /tmp/vio/square_cw /tmp/vio/sq.pkl
-    .venv/bin/python tests/plugins/fusion/helmet_experiment.py tracker /tmp/vio/square_cw /tmp/vio/sq.pkl
+    fusionkit simulate --pattern square_cw --output runs/vio/square_cw --set lidar.enabled=false
+    .venv/bin/python tests/plugins/fusion/helmet_experiment.py track runs/vio/square_cw runs/vio/sq.pkl
+    .venv/bin/python tests/plugins/fusion/helmet_experiment.py fuse runs/vio/square_cw runs/vio/sq.pkl
+    .venv/bin/python tests/plugins/fusion/helmet_experiment.py tracker runs/vio/square_cw runs/vio/sq.pkl
 
 ``track`` runs the config's ``tracker`` node alone over the camera frames (no feedback) and pickles its
 poses; ``fuse`` runs the config's ``fusion`` node over the IMU and those poses (seconds, not minutes)
