@@ -25,6 +25,7 @@ nodes:
         distortion: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]  # k1 k2 p1 p2
       n_features: 1000                 # ORB keypoints per frame
       mapping: inline                  # local mapping in the same thread (repeatable runs)
+      keyframe_culling: true           # ORB-SLAM's 90 % redundancy rule; the helmet figures were measured with it
       world_frame: map                 # frame_id of the tracker's poses (map_1, map_2, ... after map resets)
       control_prior: true              # the fusion's camera pose in this map seeds the motion model (turns)
       camera_frame: cam0               # the reported pose is of cam0
