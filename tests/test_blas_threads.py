@@ -24,3 +24,10 @@ def test_negative_count_is_a_one_line_error(tmp_path, capsys: pytest.CaptureFixt
                  "--blas-threads", "-1", "-q"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--blas-threads" in err[0]
+
+
+def test_sweep_takes_the_same_option(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
+    code = main(["sweep", "configs/synthetic_walk_dr.yaml", "--input", "synthetic:walk?seconds=1", "--stream", "imu",
+                 "--keep", "1", "--output", str(tmp_path / "s"), "--blas-threads", "-1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--blas-threads" in err[0]

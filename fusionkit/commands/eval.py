@@ -9,6 +9,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+from fusionkit.commands.pipeline import _thread_limits, add_blas_threads_option
 from fusionkit.errors import InputError
 
 
@@ -82,6 +83,7 @@ def register(sub: Any) -> None:
     p.add_argument("--max-ate", type=float, help="tracking needs ATE RMSE below this, m")
     p.add_argument("--max-lost", type=float, default=0.1, help="tracking allows this fraction of non-ok poses")
     p.add_argument("--output", "-o", required=True, help="directory for sweep.csv, sweep.md and each run")
+    add_blas_threads_option(p)
     p.set_defaults(func=cmd_sweep)
 
 
@@ -250,9 +252,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except ValueError:
         raise InputError(f"--keep: expected whole numbers separated by commas, got {args.keep!r}") from None
     out = Path(args.output)
-    rows = sweep(args.config, args.input, args.stream, keeps, options=EvalOptions(align=args.align,
-                 max_diff_s=args.max_diff), output_dir=out, min_coverage=args.min_coverage,
-                 max_ate_m=args.max_ate, max_lost=args.max_lost)
+    with _thread_limits(args.blas_threads):
+        rows = sweep(args.config, args.input, args.stream, keeps, options=EvalOptions(align=args.align,
+                     max_diff_s=args.max_diff), output_dir=out, min_coverage=args.min_coverage,
+                     max_ate_m=args.max_ate, max_lost=args.max_lost)
     table = sweep_table(rows)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(table[0]), lineterminator="\n")

@@ -19,9 +19,7 @@ def register(sub: Any) -> None:
     p.add_argument("--input", "-i", required=True, help="recording: a folder, a bag, a log, or synthetic:walk")
     p.add_argument("--output", "-o", required=True, help="run directory (trajectory.tum, run.json, ...)")
     p.add_argument("--profile", action="store_true", help="record per-node task timings (profile.csv)")
-    p.add_argument("--blas-threads", type=int, default=1, metavar="N",
-                   help="threads for numpy/scipy's BLAS and OpenMP pools (default 1: the pipeline's own threads "
-                        "already share the cores; 0 leaves the libraries' defaults)")
+    add_blas_threads_option(p)
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar, no summary")
     p.set_defaults(func=cmd_run)
 
@@ -42,6 +40,13 @@ def register(sub: Any) -> None:
     p = sub.add_parser("schema", help="print a plugin's parameter schema as JSON Schema")
     p.add_argument("plugin", help="plugin or reader name")
     p.set_defaults(func=cmd_schema)
+
+
+def add_blas_threads_option(p: argparse.ArgumentParser) -> None:
+    """``--blas-threads N``, shared by every command that runs pipelines (``run``, ``sweep``)."""
+    p.add_argument("--blas-threads", type=int, default=1, metavar="N",
+                   help="threads for numpy/scipy's BLAS and OpenMP pools (default 1: the pipeline's own threads "
+                        "already share the cores; 0 leaves the libraries' defaults)")
 
 
 def _thread_limits(n: int) -> contextlib.AbstractContextManager[object]:
