@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -11,35 +10,20 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from fusionkit.core.filters import Filter, chi2_gate
-from fusionkit.core.filters.base import initialize_block
+from fusionkit.core.filters import chi2_gate
 from fusionkit.core.filters.inertial import ImuNoise, exp_so3_fast
-from fusionkit.core.filters.measurements import (
-    PoseMeasurement,
-    PositionMeasurement,
-    VelocityMeasurement,
-    VisualPoseMeasurement,
-    VisualVelocityMeasurement,
-)
-from fusionkit.core.mapstore import MapSession, MapTie, load_session, save_session
+from fusionkit.core.filters.measurements import PoseMeasurement, VelocityMeasurement
+from fusionkit.core.mapstore import MapSession, load_session, save_session
 from fusionkit.core.node import NodeContext
 from fusionkit.core.state import State, imu_state_layout
-from fusionkit.core.types import GpsFix, ImuSample, PoseEstimate, PosePrior, Record, TwistEstimate, VelocitySync
+from fusionkit.core.types import ImuSample, PoseEstimate, Record, TwistEstimate, VelocitySync
 from fusionkit.errors import ConfigError, FusionkitError
-from fusionkit.plugins.fusion.aiding import (
-    OutputFrame,
-    TiltMeasurement,
-    heading_yaw,
-    start_from_orientation,
-    velocity_at_imu,
-)
+from fusionkit.plugins.fusion.aiding import OutputFrame, TiltMeasurement, heading_yaw, start_from_orientation
 from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
 from fusionkit.plugins.fusion.engine import FusionEngine, Measurement
-from fusionkit.plugins.fusion.geodesy import EnuOrigin
+from fusionkit.plugins.fusion.sources import Sources
 
 F = NDArray[np.float64]
-
-_ROT = ("roll", "pitch", "yaw")
 
 
 def tilt_from_gravity(f_mean: F) -> F:
@@ -73,24 +57,6 @@ class _Stillness:
         return float(np.std(self.acc)) < self.accel_std and float(np.mean(self.gyr)) < self.gyro_mean
 
 
-@dataclass
-class _VisualMap:
-    """A tracker map tied to the world: its state block, its origin (first position, visual units) and
-    recent positions for the stillness check."""
-
-    block: str
-    origin: F
-    window: deque[tuple[int, F]]
-    keyframes: list[F] = field(default_factory=list)  #: raw tracker positions, every 10th pose
-    n: int = 0
-    anchor_t_ns: int = 0  #: when the map frame was last tied to the world (``reanchor_s``)
-    last_t_ns: int = 0  #: the map's latest pose
-    last_R: F | None = None  #: the map's latest camera rotation (R_vmap_cam)
-    turned_rad: float = 0.0  #: the camera's rotation since the last anchor, rad
-    scale_var_rel: float = 0.0  #: relative scale variance to add with the next fused pose (turns)
-    after_turn: bool = False  #: poses were skipped in a fast turn: tie again at the next one
-
-
 class FusionEkf:
     """Error-state EKF/UKF over position, velocity, orientation, IMU biases, visual scale and map frames.
 
@@ -121,10 +87,10 @@ class FusionEkf:
         self.T_imu_sensor: dict[str, F] = {}
         for port, src in config.sources.items():
             self.T_imu_sensor[port] = self._extrinsic(port, src)
-        self.models = {port: self._model(port, src) for port, src in config.sources.items()}
-        self.gates = {port: (None if src.gate_probability >= 1 else chi2_gate(self.models[port].dim,
-                                                                                 src.gate_probability))
-                      for port, src in config.sources.items()}
+        session_in: MapSession | None = None
+        if config.map_session_in is not None:
+            session_in = load_session(config.map_session_in)  # InputError names file and key
+        self.sources = Sources(name, config, ctx, self.layout, self.T_imu_sensor, session_in)
         self._out = None if config.output_frame is None else OutputFrame(
             self._lookup("output_frame", config.output_frame))
         io = config.imu_orientation
@@ -139,20 +105,12 @@ class FusionEkf:
         self._static: list[tuple[F, F]] = []
         self._recent_f: deque[F] = deque(maxlen=50)
         self._track: list[tuple[int, F]] = []
-        self._enu: EnuOrigin | None = None
-        self._vmaps: dict[str, _VisualMap] = {}
         self._last_seen: dict[str, int] = {}
         self._timed_out: set[str] = set()
         self._warned: set[str] = set()
-        self._rejections: dict[str, int] = {}
         self._avg: deque[tuple[F, F]] = deque(maxlen=config.imu_average_samples)
         self._raw: deque[F] = deque(maxlen=2)
-        self._baseline: dict[str, tuple[F, F]] = {}
-        self._session_in: MapSession | None = None
-        if config.map_session_in is not None:
-            self._session_in = load_session(config.map_session_in)  # InputError names file and key
         self._n_imu = 0
-        self._prior_map: tuple[str, str, str] | None = None  # (port, map frame, camera frame) of the latest pose
         self._still = _Stillness(config.zupt.window, config.zupt.accel_std_m_s2, config.zupt.gyro_rad_s)
         self._still_count = 0
         self._zupt_model = VelocityMeasurement(self.layout, frame="world")
@@ -174,21 +132,15 @@ class FusionEkf:
                               "transform (its rotation is not a rotation)")
         return T
 
-    def _model(self, port: str, src: SourceConfig) -> Any:
-        T = self.T_imu_sensor[port]
-        if src.model in ("pose", "visual_pose"):
-            # map block chosen per record (frame_id) for visual poses; this one serves dims and gating
-            if src.model == "visual_pose" and self.c.max_visual_maps:
-                return VisualPoseMeasurement(self.layout, src.measures, T, "vmap0")
-            return PoseMeasurement(self.layout, src.measures, T)
-        if src.model in ("position", "gps"):
-            return PositionMeasurement(self.layout, src.measures, T[:3, 3])
-        return VelocityMeasurement(self.layout, [m for m in src.measures], frame=src.velocity_frame)
-
     def _warn_once(self, key: str, msg: str, *args: Any) -> None:
         if key not in self._warned:
             self._warned.add(key)
             self.ctx.log.warning(msg, *args)
+
+    @property
+    def _vmaps(self) -> dict[str, Any]:
+        """The visual maps seen so far, by frame_id (experiments read it)."""
+        return self.sources.vmaps
 
     # -- initialisation -----------------------------------------------------------------------------
     def _P0(self) -> F:
@@ -214,6 +166,7 @@ class FusionEkf:
         x0["scale"] = [self.c.init.scale]
         self.engine = FusionEngine(self.c.filter, x0, self._P0(), self.noise, self.c.gravity_m_s2,
                                    int(self.c.max_lag_s * 1e9), t0_ns=t_ns)
+        self.sources.engine = self.engine
         for port in self.c.sources:
             self._last_seen[port] = t_ns
         self.ctx.log.info("started at t_ns=%d (%s)", t_ns, self.c.init.mode)
@@ -266,7 +219,7 @@ class FusionEkf:
             self._last_seen[port] = max(record.t_ns, self._last_seen.get(port, record.t_ns))
         if self.engine is None:
             if self.c.init.mode == "gps_track" and port == self.c.init.gps_source:
-                meas = self._measurement(port, src, record)
+                meas = self.sources.measurement(port, src, record)
                 axes = list(getattr(meas[1].model, "axes", [])) if meas is not None else []
                 if meas is not None and {0, 1} <= set(axes):  # east and north at least (z 0 if not given)
                     p = np.zeros(3)
@@ -275,16 +228,16 @@ class FusionEkf:
             else:
                 self.ctx.count("measurements_before_start")
             return
-        meas = self._measurement(port, src, record)
+        meas = self.sources.measurement(port, src, record)
         if meas is None:
             return
         t_ns, m = meas
-        if self._rejections.get(port, 0) >= src.max_consecutive_rejections and m.gate is not None:
+        if self.sources.rejections.get(port, 0) >= src.max_consecutive_rejections and m.gate is not None:
             m.gate = None
             self.ctx.count(f"{port}_gate_overrides")
         result = self.engine.measure(t_ns, m)
         self.ctx.count(f"{port}_{result}")
-        self._rejections[port] = self._rejections.get(port, 0) + 1 if result == "rejected" else 0
+        self.sources.rejections[port] = self.sources.rejections.get(port, 0) + 1 if result == "rejected" else 0
         if result == "too_old":
             self._warn_once(f"{port}:old", "source %r: measurement older than max_lag_s dropped", port)
 
@@ -336,8 +289,10 @@ class FusionEkf:
                 self._still_count = 0
         self._n_imu += 1
         every = self.c.tracker_prior_every
-        if every is not None and self._n_imu % every == 0 and self._prior_map is not None:
-            self._emit_tracker_prior(rec.t_ns)
+        if every is not None and self._n_imu % every == 0 and self.sources.prior_map is not None:
+            prior = self.sources.tracker_prior(rec.t_ns)
+            if prior is not None:
+                self.ctx.emit("tracker_prior", prior)
         if self._n_imu % self.c.output_decimation == 0:
             self._check_timeouts(rec.t_ns)
             self._emit(rec.t_ns)
@@ -349,7 +304,7 @@ class FusionEkf:
         if self._n_imu % io.every:
             return
         gate = self._orient_gate
-        if self._rejections.get("imu_orientation", 0) >= io.max_consecutive_rejections and gate is not None:
+        if self.sources.rejections.get("imu_orientation", 0) >= io.max_consecutive_rejections and gate is not None:
             gate = None
             self.ctx.count("imu_orientation_gate_overrides")
         R_meas = Rotation.from_quat(rec.orientation_quat_xyzw).as_matrix()
@@ -358,362 +313,8 @@ class FusionEkf:
                         gate)
         result = eng.measure(rec.t_ns, m)
         self.ctx.count(f"imu_orientation_{result}")
-        self._rejections["imu_orientation"] = (self._rejections.get("imu_orientation", 0) + 1
+        self.sources.rejections["imu_orientation"] = (self.sources.rejections.get("imu_orientation", 0) + 1
                                                if result == "rejected" else 0)
-
-    def _noise(self, src: SourceConfig, model: Any, cov: F | None, kind: str) -> F:
-        if kind == "pose":
-            pm: PoseMeasurement = model
-            var = [src.position_std_m**2] * len(pm.pos_axes) + [src.rotation_std_rad**2] * (pm.dim - len(pm.pos_axes))
-            R = np.diag(var)
-            if src.use_record_covariance and cov is not None and np.asarray(cov).shape == (6, 6):
-                rows = list(pm.pos_axes) + ([3, 4, 5] if pm.full_rotation else
-                                            [3 + _ROT.index(m) for m in pm.measures if m in _ROT])
-                R = np.asarray(cov, dtype=float)[np.ix_(rows, rows)]
-            return R
-        axes = model.axes
-        std = src.velocity_std_m_s if kind == "velocity" else src.position_std_m
-        if src.use_record_covariance and cov is not None and np.asarray(cov).shape[0] >= 3:
-            return np.asarray(cov, dtype=float)[np.ix_(axes, axes)]
-        return np.eye(len(axes)) * std**2
-
-    def _measurement(self, port: str, src: SourceConfig, rec: Record) -> tuple[int, Measurement] | None:
-        gate = self.gates[port]
-        if src.model in ("pose", "visual_pose", "position"):
-            if not isinstance(rec, PoseEstimate):
-                self.ctx.count(f"{port}_wrong_type")
-                return None
-            if rec.status in src.skip_status:
-                self.ctx.count(f"{port}_skipped")
-                return None
-            if src.model == "position":
-                model = self.models[port]
-                z = np.asarray(rec.p_m, dtype=float)[model.axes]
-                cov = None if rec.covariance is None else np.asarray(rec.covariance)[:3, :3]
-                return rec.t_ns, Measurement(port, model, z, self._noise(src, model, cov, "position"), gate)
-            R_meas = Rotation.from_quat(rec.quat_xyzw).as_matrix()
-            z_pose = (np.asarray(rec.p_m, dtype=float), R_meas)
-            if src.model == "pose" or self.c.max_visual_maps == 0:
-                model = self.models[port]
-                return rec.t_ns, Measurement(port, model, z_pose, self._noise(src, model, rec.covariance, "pose"),
-                                             gate)
-            return self._visual(port, src, rec, z_pose, gate)
-        if src.model == "gps":
-            if not isinstance(rec, GpsFix):
-                self.ctx.count(f"{port}_wrong_type")
-                return None
-            if rec.status < 0:
-                self.ctx.count(f"{port}_no_fix")
-                return None
-            if self._enu is None:
-                self._enu = EnuOrigin(rec.latitude_deg, rec.longitude_deg, rec.altitude_m)
-            model = self.models[port]
-            z = self._enu.enu(rec.latitude_deg, rec.longitude_deg, rec.altitude_m)[model.axes]
-            return rec.t_ns, Measurement(port, model, z, self._noise(src, model, rec.covariance_enu_m2, "gps"), gate)
-        if not isinstance(rec, TwistEstimate):
-            self.ctx.count(f"{port}_wrong_type")
-            return None
-        model = self.models[port]
-        eng = self.engine
-        w = np.zeros(3) if eng is None or eng.u is None else eng.u.gyro_rad_s - eng.flt.x["bg"]
-        v = velocity_at_imu(self.T_imu_sensor[port], np.asarray(rec.linear_m_s, dtype=float), w)
-        return rec.t_ns, Measurement(port, model, v[model.axes], self._noise(src, model, rec.covariance, "velocity"),
-                                     gate)
-
-    def _visual(self, port: str, src: SourceConfig, rec: PoseEstimate, z: tuple[F, F],
-                gate: float | None) -> tuple[int, Measurement] | None:
-        """A tracker pose in its map: the map's first pose ties it to the world (its position becomes
-        the map frame's origin, so the tie does not depend on the still unknown scale)."""
-        T = self.T_imu_sensor[port]
-        vm = self._vmaps.get(rec.frame_id)
-        if vm is None:
-            known = self._session_in.tie(rec.frame_id) if self._session_in is not None else None
-            s0: float | None = None
-            if known is None and self.c.init.scale_baseline_m is not None:
-                s0 = self._baseline_scale(rec.frame_id, T, z[0])
-                if s0 is None:
-                    return None
-            block = f"vmap{len(self._vmaps)}"
-            if len(self._vmaps) >= self.c.max_visual_maps:
-                # the map seen longest ago gives its block to the new one (it is no longer tied)
-                old = min(self._vmaps, key=lambda k: self._vmaps[k].last_t_ns)
-                self.ctx.count("visual_maps_recycled")
-                self._warn_once("vmaps", "more visual maps than max_visual_maps=%d: the block of the map seen "
-                                "longest ago is reused (first: %r for %r)", self.c.max_visual_maps, old,
-                                rec.frame_id)
-                block = self._vmaps.pop(old).block
-            origin = np.zeros(3) if known is not None else z[0].copy()
-            vm = self._vmaps[rec.frame_id] = _VisualMap(block, origin, deque(), anchor_t_ns=rec.t_ns,
-                                                        last_t_ns=rec.t_ns)
-            self.ctx.count("visual_maps")
-            model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
-            if known is not None:
-                self.ctx.count("visual_maps_from_session")
-                self.ctx.log.info("visual map %r known from the session: output moves into its world", rec.frame_id)
-                m = Measurement(port, model, z, self._noise(src, model, rec.covariance, "pose"), None)
-                m.on_apply = self._map_from_session(vm.block, known, T)
-            else:
-                self.ctx.log.info("visual map %r tied to the world as %s at t_ns=%d", rec.frame_id, vm.block,
-                                  rec.t_ns)
-                m = Measurement(port, model, (np.zeros(3), z[1]), self._noise(src, model, rec.covariance, "pose"),
-                                None)
-                m.on_apply = self._map_initializer(vm.block, T, src, s0)
-            m.init_only = True
-            return rec.t_ns, m
-        vm.n += 1
-        t_prev, vm.last_t_ns = vm.last_t_ns, rec.t_ns
-        self._prior_map = (port, rec.frame_id, rec.child_frame_id)
-        if vm.n % 10 == 0:
-            vm.keyframes.append(z[0].copy())
-        z_rel = (z[0] - vm.origin, z[1])
-        self._visual_still(vm, rec.t_ns, z[0], src)
-        model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
-        R = self._noise(src, model, rec.covariance, "pose")
-        if src.metric_noise:  # metres -> visual units at the current scale
-            s = float(self.engine.flt.x["scale"][0]) if self.engine is not None else 1.0
-            n_p = len(model.pos_axes)
-            R[:n_p, :] *= s
-            R[:, :n_p] *= s
-        m = Measurement(port, model, z_rel, R, gate)
-        turn = 0.0 if vm.last_R is None else float(np.linalg.norm(Rotation.from_matrix(vm.last_R.T @ z[1]).as_rotvec()))
-        vm.last_R = z[1]
-        vm.turned_rad += turn
-        if src.scale_turn_std is not None:
-            vm.scale_var_rel += src.scale_turn_std**2 * turn
-        dt_s = (rec.t_ns - t_prev) * 1e-9
-        if src.turn_skip_rad_s is not None and dt_s > 0 and turn / dt_s > src.turn_skip_rad_s:
-            # a fast turn: the IMU carries the pose through it; tie the map again after it
-            vm.after_turn = True
-            self.ctx.count(f"{port}_skipped_turning")
-            return None
-        var_rel, vm.scale_var_rel = vm.scale_var_rel, 0.0
-        if var_rel > 0:
-            m.on_apply = self._scale_diffusion(var_rel)
-        rejected = self._rejections.get(port, 0)
-        due = ((src.reanchor_s is not None and rec.t_ns - vm.anchor_t_ns >= src.reanchor_s * 1e9)
-               or (src.reanchor_rotation_rad is not None and vm.turned_rad >= src.reanchor_rotation_rad))
-        lost_scale = src.reanchor_after_rejections is not None and rejected >= src.reanchor_after_rejections
-        after_turn, vm.after_turn = vm.after_turn, False
-        if not (due or lost_scale or after_turn):
-            return rec.t_ns, m
-        # fuse this pose against the old anchor (unless the old anchor is not to be trusted), then tie the
-        # map again at it
-        assert self.engine is not None
-        if after_turn and not lost_scale:
-            self.ctx.count(f"{port}_anchors_after_turn")
-        elif not lost_scale:
-            result = self.engine.measure(rec.t_ns, m)
-            self.ctx.count(f"{port}_{result}")
-            self._rejections[port] = rejected + 1 if result == "rejected" else 0
-        else:
-            self._rejections[port] = 0
-            self.ctx.count(f"{port}_scale_resets")
-            self.ctx.log.info("visual map %r: %d poses in a row gated out at t_ns=%d: tied again, scale found anew",
-                              rec.frame_id, rejected, rec.t_ns)
-        vm.origin = z[0].copy()
-        vm.anchor_t_ns = rec.t_ns
-        vm.turned_rad = 0.0
-        anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
-        # after rejections the map frame is tied anew, rotation included (the tracker's map moved)
-        tie = (self._map_initializer(vm.block, T, src, scale_std_frac=src.reanchor_scale_std_frac) if lost_scale
-               else self._map_retie(vm.block, T, src) if src.reanchor_keep_rotation
-               else self._map_initializer(vm.block, T, src))
-        grow = m.on_apply if after_turn and not lost_scale else None
-
-        def re_tie(flt: Filter, z_a: Any) -> None:
-            if grow is not None:
-                grow(flt, z_a)
-            tie(flt, z_a)
-
-        anchor.on_apply = re_tie
-        self.engine.measure(rec.t_ns, anchor)
-        self.ctx.count(f"{port}_anchors")
-        return None
-
-    def _map_retie(self, block: str, T: F, src: SourceConfig) -> Any:
-        """Move a visual map's origin to the current camera position, keeping the map frame's rotation
-        (and what the filter knows of it): ``p_wv' = p + R l - R_wv z_p / s`` with the new anchor's
-        ``z_p = 0``.  The full Jacobian of the new state, the block's own columns included, carries P."""
-        l = T[:3, 3]
-        lay = self.layout
-        sl = lay.slice(block)
-        blk = lay.block(block)
-        Rz = np.eye(3) * src.position_std_m**2
-
-        def value_of(x: State, dz: F) -> tuple[F, F]:
-            R_wv = x[block][1]
-            return x["p"] + x["R"] @ l - R_wv @ dz / float(x["scale"][0]), R_wv
-
-        def apply(flt: Filter, z: Any) -> None:
-            x, P = flt.x, flt.P
-            s = float(x["scale"][0])
-            n = lay.size
-            v0 = value_of(x, np.zeros(3))
-            eps = 1e-6
-            J = np.zeros((blk.size, n))
-            for i in range(n):
-                e = np.zeros(n)
-                e[i] = eps
-                J[:, i] = (blk.residual(value_of(x.boxplus(e), np.zeros(3)), v0)
-                           - blk.residual(value_of(x.boxplus(-e), np.zeros(3)), v0)) / (2 * eps)
-            G = np.eye(n)
-            G[sl, :] = J
-            Jz = np.zeros((n, 3))
-            Jz[sl.start:sl.start + 3, :] = -v0[1] / s * (s if src.metric_noise else 1.0)
-            x_new = x.copy()
-            x_new[block] = v0
-            P_new = G @ P @ G.T + Jz @ Rz @ Jz.T
-            flt.x, flt.P = x_new, 0.5 * (P_new + P_new.T)
-
-        return apply
-
-    def _scale_diffusion(self, var_rel: float) -> Any:
-        """Grow the scale's variance by ``var_rel * scale^2`` (replayed with the measurement it rides on)."""
-        i_s = self.layout.slice("scale").start
-
-        def apply(flt: Filter, z: Any) -> None:
-            P = flt.P.copy()
-            P[i_s, i_s] += var_rel * float(flt.x["scale"][0]) ** 2
-            flt.P = P
-
-        return apply
-
-    def _visual_still(self, vm: _VisualMap, t_ns: int, z_p: F, src: SourceConfig) -> None:
-        """Zero-velocity update when the tracker's velocity, fitted over a window, is below 3 sigma of
-        what its noise allows (works before the scale is known: it is a test on visual units)."""
-        assert self.engine is not None
-        w = self.c.init.visual_still_window_s * 1e9
-        win = vm.window
-        win.append((t_ns, z_p.copy()))
-        while win and win[0][0] < t_ns - w:
-            win.popleft()
-        n = len(win)
-        if n < 5 or win[-1][0] - win[0][0] < 0.8 * w:
-            return
-        t = np.array([(ti - win[0][0]) * 1e-9 for ti, _ in win])
-        P = np.array([p for _, p in win])
-        tc = t - t.mean()
-        v = (tc @ (P - P.mean(axis=0))) / float(tc @ tc)  # least-squares velocity, visual units/s
-        sigma_v = src.position_std_m / np.sqrt(float(tc @ tc))
-        if float(np.linalg.norm(v)) < 3.0 * sigma_v:
-            # the fitted velocity is that of the window's middle: apply it there (lag buffer and replay),
-            # so that the start of a motion is not taken for stillness
-            t_mid = win[0][0] + round(float(t.mean()) * 1e9)
-            if self.c.init.visual_still_model == "velocity":  # the fitted velocity, visual units/s
-                m = Measurement("visual_still", VisualVelocityMeasurement(self.layout, vm.block), v,
-                                np.eye(3) * sigma_v**2, None)
-            else:
-                m = Measurement("visual_still", self._zupt_model, np.zeros(3),
-                                np.eye(3) * self.c.zupt.velocity_std_m_s**2, None)
-            res = self.engine.measure(t_mid, m)
-            self.ctx.count("visual_still_updates" if res != "too_old" else "visual_still_too_old")
-
-    def _baseline_scale(self, frame_id: str, T: F, z_p: F) -> float | None:
-        """The first scale of a map that starts in motion: tracker displacement over inertial displacement
-        since its first pose, once the body has moved ``init.scale_baseline_m``."""
-        assert self.engine is not None
-        x = self.engine.flt.x
-        p_c = x["p"] + x["R"] @ T[:3, 3]
-        first = self._baseline.get(frame_id)
-        if first is None:
-            self._baseline[frame_id] = (z_p.copy(), p_c.copy())
-            return None
-        dp = float(np.linalg.norm(p_c - first[1]))
-        dz = float(np.linalg.norm(z_p - first[0]))
-        assert self.c.init.scale_baseline_m is not None
-        if dp < self.c.init.scale_baseline_m or dz <= 0:
-            self.ctx.count("visual_baseline_waiting")
-            return None
-        del self._baseline[frame_id]
-        self.ctx.log.info("visual map %r: first scale %.4f from a %.2f m baseline", frame_id, dz / dp, dp)
-        return dz / dp
-
-    def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None,
-                         scale_std_frac: float | None = None) -> Any:
-        """Tie a new visual map's frame to the world through the current estimate (at scale ``s0`` when
-        a baseline gave one; with ``scale_std_frac`` the current scale gets that relative sigma, its
-        correlations dropped)."""
-        l, R_is = T[:3, 3], T[:3, :3]
-        i_s = self.layout.slice("scale")
-        s_std = self.c.init.scale_baseline_std_frac * (s0 or 1.0)
-
-        def value_of(x: State, z: tuple[F, F]) -> tuple[F, F]:
-            p_c = x["p"] + x["R"] @ l
-            R_wv = x["R"] @ R_is @ z[1].T
-            return p_c - R_wv @ z[0] / float(x["scale"][0]), R_wv
-
-        def z_boxplus(z: tuple[F, F], dz: F) -> tuple[F, F]:
-            return z[0] + dz[:3], z[1] @ exp_so3_fast(dz[3:6])
-
-        Rz = np.diag([src.position_std_m**2] * 3 + [src.rotation_std_rad**2] * 3)
-
-        def apply(flt: Filter, z: tuple[F, F]) -> None:
-            x, P = flt.x, flt.P
-            if s0 is not None or scale_std_frac is not None:
-                x = x.copy()
-                std = s_std
-                if s0 is not None:
-                    x["scale"] = [s0]
-                else:
-                    assert scale_std_frac is not None
-                    std = scale_std_frac * float(x["scale"][0])
-                P = P.copy()
-                P[i_s, :] = 0.0
-                P[:, i_s] = 0.0
-                P[i_s, i_s] = std**2
-            flt.x, flt.P = initialize_block(x, P, block, value_of, z, Rz, z_boxplus)
-
-        return apply
-
-    def _map_from_session(self, block: str, tie: MapTie, T: F) -> Any:
-        """A map known from an earlier run: move the whole estimate into that run's world (a yaw and a
-        translation: both worlds are gravity aligned), then take the stored tie and scale."""
-        l, R_is = T[:3, 3], T[:3, :3]
-        lay = self.layout
-
-        def apply(flt: Filter, z: tuple[F, F]) -> None:
-            x = flt.x.copy()
-            R_old = tie.R_world_map @ z[1] @ R_is.T
-            p_old = tie.to_world(z[0]) - R_old @ l
-            D = R_old @ x["R"].T
-            psi = float(np.arctan2(D[1, 0], D[0, 0]))
-            Rz = np.array([[np.cos(psi), -np.sin(psi), 0.0], [np.sin(psi), np.cos(psi), 0.0], [0.0, 0.0, 1.0]])
-            t = p_old - Rz @ x["p"]
-            J = np.eye(lay.size)
-            for b in lay:
-                if b.kind == "pose":
-                    x[b.name] = (Rz @ x[b.name][0] + t, Rz @ x[b.name][1])
-                    J[lay.slice(b.name).start:lay.slice(b.name).start + 3,
-                      lay.slice(b.name).start:lay.slice(b.name).start + 3] = Rz
-            x["p"] = Rz @ x["p"] + t
-            x["v"] = Rz @ x["v"]
-            x["R"] = Rz @ x["R"]
-            for name in ("p", "v"):
-                sl = lay.slice(name)
-                J[sl, sl] = Rz
-            P = J @ flt.P @ J.T
-            x[block] = (tie.p_world_map, tie.R_world_map)
-            x["scale"] = [tie.scale]
-            idx = lay.indices([block, "scale"])
-            P[idx, :] = 0.0
-            P[:, idx] = 0.0
-            P[np.ix_(idx, idx)] = tie.covariance
-            flt.x, flt.P = x, P
-
-        return apply
-
-    def _session(self) -> MapSession:
-        """The ties of this run's visual maps (in each tracker map's own frame, not the anchored one)."""
-        assert self.engine is not None
-        x, P, lay = self.engine.flt.x, self.engine.flt.P, self.layout
-        out = MapSession(self.c.map_frame)
-        for fid, vm in self._vmaps.items():
-            p_wv, R_wv = x[vm.block]
-            s = float(x["scale"][0])
-            idx = lay.indices([vm.block, "scale"])
-            out.maps[fid] = MapTie(fid, p_wv - R_wv @ vm.origin / s, R_wv.copy(), s, P[np.ix_(idx, idx)].copy(),
-                                   np.array(vm.keyframes).reshape(-1, 3))
-        return out
 
     # -- outputs ------------------------------------------------------------------------------------
     def _check_timeouts(self, t_ns: int) -> None:
@@ -762,21 +363,6 @@ class FusionEkf:
         self.ctx.emit("twist", TwistEstimate(t_ns, Rt @ x["v"], w, self.c.body_frame, self.c.body_frame, cov_tw))
         self.ctx.emit("control", VelocitySync(t_ns, x["v"].copy(), P_v.copy(), self.c.map_frame))
 
-    def _emit_tracker_prior(self, t_ns: int) -> None:
-        """The tracker camera's pose in its own map as the filter predicts it (map units), on the
-        ``tracker_prior`` control output: ``z_p = origin + s R_wvᵀ (p + R l - p_wv)``, ``z_R = R_wvᵀ R R_is``."""
-        assert self.engine is not None and self._prior_map is not None
-        port, fid, child = self._prior_map
-        vm = self._vmaps.get(fid)
-        if vm is None:
-            return
-        x = self.engine.flt.x
-        T = self.T_imu_sensor[port]
-        p_wv, R_wv = x[vm.block]
-        z_p = vm.origin + float(x["scale"][0]) * R_wv.T @ (x["p"] + x["R"] @ T[:3, 3] - p_wv)
-        z_R = R_wv.T @ x["R"] @ T[:3, :3]
-        self.ctx.emit("tracker_prior", PosePrior(t_ns, z_p, Rotation.from_matrix(z_R).as_quat(), fid, child))
-
     def close(self) -> None:
         if self.engine is None:
             self.ctx.log.warning("closed before the filter started (no static start / no GPS track)")
@@ -790,5 +376,5 @@ class FusionEkf:
                           np.round(x["ba"], 4), np.round(x["bg"], 5))
         if self.c.map_session_out and self.ctx.output_dir is not None and self._vmaps:
             path = Path(self.ctx.output_dir) / "map_session.json"
-            save_session(path, self._session())
+            save_session(path, self.sources.session())
             self.ctx.log.info("map session written to %s", path)
