@@ -10,6 +10,7 @@ from __future__ import annotations
 import threading
 from collections import Counter
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,6 +34,8 @@ class Keyframe:
     point_ids: NDArray[np.int64]
     bad: bool = False
     covis: dict[int, int] = field(default_factory=dict)
+    #: the camera's rotation rate when the keyframe was taken (tracking's motion model), rad/s
+    turn_rate_rad_s: float = 0.0
 
     @property
     def centre_w(self) -> Arr:
@@ -166,16 +169,15 @@ class SlamMap:
             kf.covis = {}
 
     def n_obs(self, pids: NDArray[np.int64]) -> NDArray[np.int64]:
-        return np.array([len(self.obs[p]) for p in pids.tolist()], dtype=np.int64)
+        return np.fromiter(map(len, map(self.obs.__getitem__, pids.tolist())), dtype=np.int64, count=len(pids))
 
     # ---- covisibility
     def covisible(self, kf: Keyframe, n: int) -> list[Keyframe]:
         """The ``n`` keyframes sharing most points with ``kf`` (most first)."""
         with self.lock:
             pids = kf.point_ids[kf.point_ids >= 0]
-            counter: Counter[int] = Counter()
-            for p in pids.tolist():
-                counter.update(self.obs[p].keys())
+            # one C-level count over the keyframe ids of all observations (same counts and order as a loop)
+            counter: Counter[int] = Counter(chain.from_iterable(map(self.obs.__getitem__, pids.tolist())))
             counter.pop(kf.id, None)
             kf.covis = dict(counter)
             out = []
@@ -191,7 +193,7 @@ class SlamMap:
         """Points of ``kf`` observed by at least ``min_obs`` keyframes."""
         with self.lock:
             pids = kf.point_ids[kf.point_ids >= 0]
-            return int(sum(1 for p in pids.tolist() if len(self.obs[p]) >= min_obs))
+            return int(np.count_nonzero(self.n_obs(pids) >= min_obs))
 
     def median_depth(self, kf: Keyframe) -> float:
         with self.lock:
