@@ -18,6 +18,7 @@ is where a block's rows and columns are in ``P``.  :class:`State` holds one valu
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -44,33 +45,49 @@ _EYE3 = np.eye(3)
 
 
 def exp_so3_fast(w: F) -> F:
-    """Rodrigues' formula, numpy only (for hot loops)."""
-    x, y, z = float(w[0]), float(w[1]), float(w[2])
+    """Rodrigues' formula, ``I + a K + b K²`` with ``K = [w]×`` and ``K² = w wᵀ - |w|² I``, in Python
+    floats and one array construction (for hot loops: far fewer numpy calls than the matrix form)."""
+    x, y, z = (w.tolist() if isinstance(w, np.ndarray) else (float(w[0]), float(w[1]), float(w[2])))
     theta2 = x * x + y * y + z * z
-    K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
     if theta2 < 1e-16:
-        return _EYE3 + K + 0.5 * (K @ K)
-    theta = np.sqrt(theta2)
-    return _EYE3 + (np.sin(theta) / theta) * K + ((1.0 - np.cos(theta)) / theta2) * (K @ K)
+        a, b = 1.0, 0.5
+    else:
+        theta = math.sqrt(theta2)
+        a, b = math.sin(theta) / theta, (1.0 - math.cos(theta)) / theta2
+    return _i_ak_bk2(1.0, a, b, x, y, z)
+
+
+def _i_ak_bk2(d: float, a: float, b: float, x: float, y: float, z: float) -> F:
+    """``d I + a K + b K²`` for ``K = [(x, y, z)]×`` (``K² = w wᵀ - |w|² I``), built from floats."""
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    ax, ay, az = a * x, a * y, a * z
+    xx, yy, zz = x * x, y * y, z * z
+    return np.array(((d - b * (yy + zz), bxy - az, bxz + ay),
+                     (bxy + az, d - b * (xx + zz), byz - ax),
+                     (bxz - ay, byz + ax, d - b * (xx + yy))))
 
 
 def log_so3_fast(R: F) -> F:
-    """Rotation vector of ``R`` (radians), safe near 0 and pi; a numpy-only version for hot loops."""
-    c = (R[0, 0] + R[1, 1] + R[2, 2] - 1.0) * 0.5
-    c = min(1.0, max(-1.0, c))
-    theta = float(np.arccos(c))
-    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    """Rotation vector of ``R`` (radians), safe near 0 and pi; a numpy-light version for hot loops."""
+    rows = R.tolist() if isinstance(R, np.ndarray) else np.asarray(R, dtype=float).tolist()
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = rows
+    c = min(1.0, max(-1.0, (r00 + r11 + r22 - 1.0) * 0.5))
+    theta = math.acos(c)
+    wx, wy, wz = r21 - r12, r02 - r20, r10 - r01
     if theta < 1e-6:
-        return 0.5 * w
+        return np.array((0.5 * wx, 0.5 * wy, 0.5 * wz))
     if theta > np.pi - 1e-4:
         # near pi: the axis from the symmetric part
+        R = np.asarray(R, dtype=float)
+        w = np.array((wx, wy, wz))
         B = 0.5 * (R + R.T) - c * np.eye(3)
         k = int(np.argmax(np.diag(B)))
         axis = B[:, k] / np.linalg.norm(B[:, k])
         if axis @ w < 0:
             axis = -axis
         return theta * axis
-    return theta / (2.0 * np.sin(theta)) * w
+    f = theta / (2.0 * math.sin(theta))
+    return np.array((f * wx, f * wy, f * wz))
 
 
 @dataclass(frozen=True)
@@ -232,9 +249,9 @@ class State:
             if kind == "vector":
                 new[name] = x + d[i:j]
             elif kind == "so3":
-                new[name] = x @ exp_so3_fast(d[i:j])
+                new[name] = x.dot(exp_so3_fast(d[i:j]))
             else:
-                new[name] = (x[0] + d[i:i + 3], x[1] @ exp_so3_fast(d[i + 3:j]))
+                new[name] = (x[0] + d[i:i + 3], x[1].dot(exp_so3_fast(d[i + 3:j])))
         out.values = new
         return out
 

@@ -22,6 +22,7 @@ Process noise from the continuous densities (white accel ``σ_a``, gyro ``σ_g``
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,7 +40,7 @@ F = NDArray[np.float64]
 def skew(w: F) -> F:
     """``skew(w) @ v == cross(w, v)``."""
     x, y, z = float(w[0]), float(w[1]), float(w[2])
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
 
 
 def right_jacobian_so3(w: F) -> F:
@@ -58,26 +59,34 @@ def _sinc(t2: float) -> float:
     """``sin(t)/t`` for ``t² = t2`` (series near 0)."""
     if t2 < 1e-8:
         return 1.0 - t2 / 6.0
-    t = np.sqrt(t2)
-    return float(np.sin(t) / t)
+    t = math.sqrt(t2)
+    return math.sin(t) / t
 
 
 def _cosc(t2: float) -> float:
     """``(1 - cos t)/t²`` for ``t² = t2`` (series near 0)."""
     if t2 < 1e-8:
         return 0.5 - t2 / 24.0
-    return float((1.0 - np.cos(np.sqrt(t2))) / t2)
+    return (1.0 - math.cos(math.sqrt(t2))) / t2
 
 
-def _right_jacobian(K: F, K2: F, w2: float, c: float) -> F:
-    """``J_r(c w)`` given ``K = [w]×``, ``K2 = K K`` and ``w2 = |w|²`` (shares them across calls)."""
-    t2 = w2 * c * c
+def _rodrigues(d: float, a: float, b: float, x: float, y: float, z: float) -> tuple[float, ...]:
+    """The nine entries (row-major) of ``d I + a K + b K²`` for ``K = [(x, y, z)]×``."""
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    ax, ay, az = a * x, a * y, a * z
+    xx, yy, zz = x * x, y * y, z * z
+    return (d - b * (yy + zz), bxy - az, bxz + ay,
+            bxy + az, d - b * (xx + zz), byz - ax,
+            bxz - ay, byz + ax, d - b * (xx + yy))
+
+
+def _rj_coefficients(t2: float) -> tuple[float, float]:
+    """``((1 - cos t)/t², (t - sin t)/t³)`` for ``t² = t2``: ``J_r(v) = I - a [v]× + b [v]×²`` (series near 0)."""
     if t2 < 1e-8:
-        a, b = 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
-    else:
-        t = np.sqrt(t2)
-        a, b = float((1.0 - np.cos(t)) / t2), float((t - np.sin(t)) / (t2 * t))
-    return _EYE3 - (a * c) * K + (b * c * c) * K2
+        return 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    t = math.sqrt(t2)
+    return (1.0 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
+
 
 @dataclass(frozen=True)
 class ImuInput:
@@ -123,6 +132,15 @@ class ImuProcessModel:
         self._maps = [layout.slice(b.name) for b in layout if b.kind == "pose"]
         self._q_dt = -1.0
         self._q = np.zeros((n, n))
+        # the Jacobian's non-identity rows (p, v, θ) and their columns (p, v, θ, b_a, b_g), 9 x 15
+        ip = self._ip
+        self._contiguous = (self._iv, self._ith, self._iba, self._ibg) == (ip + 3, ip + 6, ip + 9, ip + 12)
+        self._rows, self._cols = slice(ip, ip + 9), slice(ip, ip + 15)
+        r = np.concatenate([np.arange(3) + i for i in (ip, self._iv, self._ith)])
+        c = np.concatenate([r, np.arange(3) + self._iba, np.arange(3) + self._ibg])
+        self._ix = np.ix_(r, c)
+        self._Fb0 = np.zeros((9, 15))
+        self._Fb0_dt = -1.0
 
     def propagate(self, x: State, u: ImuInput, dt: float) -> State:
         return self._step(x, u, dt, False)[0]
@@ -139,42 +157,82 @@ class ImuProcessModel:
         return out, Fm
 
     def _step(self, x: State, u: ImuInput, dt: float, with_jacobian: bool) -> tuple[State, F | None]:
+        out, _, _, Fb = self._step_block(x, u, dt, with_jacobian)
+        if Fb is None:
+            return out, None
+        Fm = self._I.copy()
+        Fm[self._ix] = Fb
+        return out, Fm
+
+    def propagate_with_jacobian_block(self, x: State, u: ImuInput, dt: float) -> tuple[State, slice, slice, F]:
+        """``(f(x, u, dt), rows, cols, F_b)``: ``F`` is the identity but for ``F[rows] = 0`` outside
+        ``cols`` and ``F[rows, cols] = F_b`` (``p, v, θ`` by ``p, v, θ, b_a, b_g``: 9 x 15); the EKF
+        then updates only those rows and columns of ``P``.  The same terms as ``jacobian``."""
+        out, rows, cols, Fb = self._step_block(x, u, dt, True)
+        assert Fb is not None
+        if not self._contiguous:  # blocks apart: the whole matrix as the block
+            Fm = self._I.copy()
+            Fm[self._ix] = Fb
+            return out, slice(0, self._n), slice(0, self._n), Fm
+        return out, rows, cols, Fb
+
+    def _step_block(self, x: State, u: ImuInput, dt: float,
+                    with_jacobian: bool) -> tuple[State, slice, slice, F | None]:
         vals = x.values
         w = u.gyro_rad_s - vals["bg"]
         f = u.accel_m_s2 - vals["ba"]
         R = vals["R"]
-        # one skew matrix serves Exp(ω dt/2), Exp(ω dt) and both right Jacobians (Rodrigues' coefficients)
-        K = skew(w)
-        K2 = K @ K
-        th2 = float(w @ w)
+        # Rodrigues' coefficients of Exp(ω dt/2), Exp(ω dt) and both right Jacobians, in floats, and
+        # every small matrix of the step in one array: [E | [f]× | -dt Eᵀ | 0 | dt ½dt J_r(ω dt/2) | -dt J_r(ω dt)]
+        wx, wy, wz = w.tolist()
+        th2 = wx * wx + wy * wy + wz * wz
         h = 0.5 * dt
-        E = _EYE3 + _sinc(th2 * h * h) * h * K + _cosc(th2 * h * h) * (h * h) * K2  # Exp(ω dt/2)
-        R_half = R @ E  # the attitude at mid-interval rotates the specific force
-        a = R_half @ f + self.g
+        hh = h * h
+        e = _rodrigues(1.0, _sinc(th2 * hh) * h, _cosc(th2 * hh) * hh, wx, wy, wz)  # E = Exp(ω dt/2)
+        if not with_jacobian:
+            E = np.array((e[0:3], e[3:6], e[6:9]))
+        else:
+            fx, fy, fz = f.tolist()
+            ja, jb = _rj_coefficients(th2 * hh)
+            c = dt * h
+            j3 = _rodrigues(c, -ja * h * c, jb * hh * c, wx, wy, wz)  # dt ½dt J_r(ω dt/2)
+            ja, jb = _rj_coefficients(th2 * dt * dt)
+            jd = _rodrigues(-dt, ja * dt * dt, -jb * dt * dt * dt, wx, wy, wz)  # -dt J_r(ω dt)
+            m = -dt
+            A = np.array(((e[0], e[1], e[2], 0.0, -fz, fy, m * e[0], m * e[3], m * e[6], 0.0, 0.0, 0.0,
+                           j3[0], j3[1], j3[2], jd[0], jd[1], jd[2]),
+                          (e[3], e[4], e[5], fz, 0.0, -fx, m * e[1], m * e[4], m * e[7], 0.0, 0.0, 0.0,
+                           j3[3], j3[4], j3[5], jd[3], jd[4], jd[5]),
+                          (e[6], e[7], e[8], -fy, fx, 0.0, m * e[2], m * e[5], m * e[8], 0.0, 0.0, 0.0,
+                           j3[6], j3[7], j3[8], jd[6], jd[7], jd[8])))
+            E = A[:, 0:3]
+        R_half = R.dot(E)  # the attitude at mid-interval rotates the specific force
+        a = R_half.dot(f) + self.g
         out = State.__new__(State)  # shallow: block values are never changed in place
         out.layout = x.layout
-        out.values = dict(vals)
-        out.values["R"] = R_half @ E  # Exp(ω dt) = Exp(ω dt/2)²
-        out.values["p"] = vals["p"] + vals["v"] * dt + (0.5 * dt * dt) * a
-        out.values["v"] = vals["v"] + a * dt
+        new = dict(vals)
+        out.values = new
+        new["R"] = R_half.dot(E)  # Exp(ω dt) = Exp(ω dt/2)²
+        v = vals["v"]
+        new["p"] = v * dt + vals["p"] + a * (h * dt)
+        new["v"] = a * dt + v
         if not with_jacobian:
-            return out, None
-        Fm = self._I.copy()
-        ip, iv, ith, iba, ibg = self._ip, self._iv, self._ith, self._iba, self._ibg
-        Rf = R_half @ skew(f)
-        da_dth = -R @ skew(E @ f)  # ∂a/∂δθ = -R½ [f]× Eᵀ = -R [E f]×
-        da_dbg = Rf @ _right_jacobian(K, K2, th2, h) * h  # ∂a/∂δb_g
-        d2 = 0.5 * dt * dt
-        Fm[ip:ip + 3, iv:iv + 3] = _EYE3 * dt
-        Fm[ip:ip + 3, ith:ith + 3] = d2 * da_dth
-        Fm[ip:ip + 3, iba:iba + 3] = -d2 * R_half
-        Fm[ip:ip + 3, ibg:ibg + 3] = d2 * da_dbg
-        Fm[iv:iv + 3, ith:ith + 3] = dt * da_dth
-        Fm[iv:iv + 3, iba:iba + 3] = -dt * R_half
-        Fm[iv:iv + 3, ibg:ibg + 3] = dt * da_dbg
-        Fm[ith:ith + 3, ith:ith + 3] = (E @ E).T
-        Fm[ith:ith + 3, ibg:ibg + 3] = -dt * _right_jacobian(K, K2, th2, dt)
-        return out, Fm
+            return out, self._rows, self._cols, None
+        if dt != self._Fb0_dt:
+            self._Fb0 = np.zeros((9, 15))
+            self._Fb0[:, :9] = np.eye(9)
+            self._Fb0[0:3, 3:6] = np.eye(3) * dt  # ∂δp/∂δv
+            self._D = np.zeros((3, 9))
+            self._D[:, 3:6] = np.eye(3) * -dt
+            self._Fb0_dt = dt
+        Fb = self._Fb0.copy()
+        # ∂δv/∂(δθ, δb_a, δb_g) = dt ∂a = R½ ([f]× (-dt Eᵀ), -dt I, [f]× dt ½dt J_r(ω dt/2))
+        dv = R_half.dot(A[:, 3:6].dot(A[:, 6:15]) + self._D)
+        Fb[3:6, 6:15] = dv
+        Fb[0:3, 6:15] = dv * h  # ∂δp = ½ dt² ∂a = (dt/2) ∂δv
+        Fb[6:9, 6:9] = E.dot(E).T  # Exp(ω dt)ᵀ
+        Fb[6:9, 12:15] = A[:, 15:18]
+        return out, self._rows, self._cols, Fb
 
     def noise(self, x: State, u: ImuInput, dt: float) -> F:
         if dt != self._q_dt:

@@ -142,6 +142,11 @@ class PoseMeasurement:
         self._ith = layout.slice("R").start
         self._im = layout.slice(map_block).start if map_block is not None else None
         self._rows_all = self.dim == 6 and self.full_rotation and list(self.pos_axes) == [0, 1, 2]
+        self._lever = bool(np.any(self.l != 0.0))
+        self._skew_l = skew(self.l)
+        self._R_is_identity = bool(np.array_equal(self.R_is, _EYE3))
+        self._H0 = np.zeros((6, self._n))  # the constant part of H: ∂ẑ_R/∂δθ = R_isᵀ
+        self._H0[3:6, self._ith:self._ith + 3] = self.R_is.T
 
     def _sensor(self, x: State) -> tuple[F, F]:
         vals = x.values
@@ -157,8 +162,10 @@ class PoseMeasurement:
     def residual(self, z: Any, z_hat: Any) -> F:
         p, R = z
         p_hat, R_hat = z_hat
-        if self._rows_all:
-            return np.concatenate([np.asarray(p, dtype=float) - p_hat, log_so3_fast(R_hat.T @ R)])
+        if self._rows_all:  # floats, one array (the hot path)
+            x, y, z_ = (np.asarray(p, dtype=float) - p_hat).tolist()
+            a, b, c = log_so3_fast(R_hat.T.dot(R)).tolist()
+            return np.array((x, y, z_, a, b, c))
         parts = [np.asarray(p, dtype=float)[self.pos_axes] - p_hat[self.pos_axes]]
         if self.full_rotation:
             parts.append(log_so3_fast(R_hat.T @ R))
@@ -227,15 +234,37 @@ class VisualPoseMeasurement(PoseMeasurement):
         return self.predict_with_jacobian(x)[1]
 
     def predict_with_jacobian(self, x: State) -> tuple[tuple[F, F], F | None]:
-        """``(h(x), H)`` from one evaluation of the map-frame pose (the EKF's hot path)."""
-        s = float(x.values["scale"][0])
-        q, R_z = PoseMeasurement.predict(self, x)
+        """``(h(x), H)`` from one evaluation of the map-frame pose (the EKF's hot path)::
+
+            ∂ẑ_p/∂(δp, δθ, δp_wv, δθ_wv, δs) = (s R_wvᵀ, -s R_wvᵀ R [l]×, -s R_wvᵀ, s [q]×, q)
+            ∂ẑ_R/∂(δθ, δθ_wv) = (R_isᵀ, -ẑ_Rᵀ)        with q = R_wvᵀ (p + R l - p_wv)
+        """
         if len(self.euler_axes) and not self.full_rotation:
+            s = float(x.values["scale"][0])
+            q, R_z = PoseMeasurement.predict(self, x)
             return (s * q, R_z), None
-        H = self._full_jacobian(x, q)
-        H[0:3] *= s
+        vals = x.values
+        s = float(vals["scale"][0])
+        R = vals["R"]
+        p_wv, R_wv = vals[self.map_block]  # type: ignore[index]
+        Rt = R_wv.T
+        p_c = R.dot(self.l) + vals["p"] if self._lever else vals["p"]
+        R_c = R if self._R_is_identity else R.dot(self.R_is)
+        q = Rt.dot(p_c - p_wv)
+        R_z = Rt.dot(R_c)
+        sRt = Rt * s
+        ip, ith, im = self._ip, self._ith, self._im
+        assert im is not None
+        H = self._H0.copy()
+        H[0:3, ip:ip + 3] = sRt
+        if self._lever:
+            H[0:3, ith:ith + 3] = sRt.dot(R.dot(self._skew_l)) * -1.0
+        H[0:3, im:im + 3] = sRt * -1.0
+        sq = q * s
+        H[0:3, im + 3:im + 6] = skew(sq)
         H[0:3, self._is] = q
-        return (s * q, R_z), self._rows(H)
+        H[3:6, im + 3:im + 6] = R_z.T * -1.0
+        return (sq, R_z), self._rows(H)
 
 
 class VisualVelocityMeasurement:

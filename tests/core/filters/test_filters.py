@@ -223,3 +223,89 @@ def test_saturated_gyro_sample_adds_rotation_noise() -> None:
     np.testing.assert_allclose(np.diag(q_sat[ith, ith]) - np.diag(q[ith, ith]), (5.0 * 0.005) ** 2)
     np.testing.assert_array_equal(np.delete(np.delete(q_sat - q, np.arange(6, 9), 0), np.arange(6, 9), 1), 0.0)
     assert model.noise(x, u, 0.005) is q  # the cached matrix was not changed in place
+
+
+class _DenseImuModel:
+    """The IMU model through the generic path only (full F from ``jacobian``)."""
+
+    def __init__(self, model: ImuProcessModel) -> None:
+        self.m = model
+
+    def propagate(self, x: State, u: ImuInput, dt: float) -> State:
+        return self.m.propagate(x, u, dt)
+
+    def jacobian(self, x: State, u: ImuInput, dt: float) -> np.ndarray:
+        return self.m.jacobian(x, u, dt)
+
+    def noise(self, x: State, u: ImuInput, dt: float) -> np.ndarray:
+        return self.m.noise(x, u, dt)
+
+
+def _shuffled_layout() -> StateLayout:
+    """The IMU blocks apart and out of order (a plugin's layout): the row-block path must not assume 0:15."""
+    return StateLayout([Block("scale", "vector", 1), Block("R", "so3"), Block("bg"), Block("p"),
+                        Block("vmap0", "pose"), Block("ba"), Block("v")])
+
+
+@pytest.mark.parametrize("shuffled", [False, True])
+def test_row_block_predict_equals_the_dense_product(shuffled: bool) -> None:
+    rng = np.random.default_rng(11)
+    x = _random_state(rng)
+    if shuffled:
+        x = State(_shuffled_layout(), x.values)
+    n = x.layout.size
+    A = rng.normal(size=(n, n)) * 0.1
+    P0 = A @ A.T + np.eye(n) * 1e-3
+    model = ImuProcessModel(x.layout, ImuNoise(scale_random_walk=1e-3, map_random_walk=1e-4))
+    fast, dense = ErrorStateEKF(x, P0), ErrorStateEKF(x, P0)
+    for _ in range(50):
+        u = ImuInput(rng.normal(size=3), rng.normal(size=3) + np.array([0.0, 0.0, 9.81]))
+        fast.predict(model, u, 0.005)
+        dense.predict(_DenseImuModel(model), u, 0.005)
+    np.testing.assert_allclose(fast.P, dense.P, rtol=1e-10, atol=1e-13)
+    np.testing.assert_array_equal(fast.P, fast.P.T)
+    for name in ("p", "v", "ba"):
+        np.testing.assert_allclose(fast.x[name], dense.x[name], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(fast.x["R"], dense.x["R"], atol=1e-14)
+    if shuffled:  # the analytic F on this layout, too
+        u = ImuInput(rng.normal(size=3), rng.normal(size=3))
+        np.testing.assert_allclose(model.jacobian(x, u, 0.01), numeric_process_jacobian(model, x, u, 0.01),
+                                   atol=1e-7)
+
+
+def test_update_equals_the_textbook_joseph_form() -> None:
+    rng = np.random.default_rng(12)
+    x = _random_state(rng)
+    n = x.layout.size
+    A = rng.normal(size=(n, n)) * 0.1
+    P0 = A @ A.T + np.eye(n) * 1e-3
+    T = np.eye(4)
+    T[:3, :3] = exp_so3([0.3, -0.2, 0.1])
+    T[:3, 3] = [0.05, -0.02, 0.1]
+    m = VisualPoseMeasurement(x.layout, T_imu_sensor=T)
+    z_hat = m.predict(x)
+    z = (z_hat[0] + rng.normal(scale=0.01, size=3), z_hat[1] @ exp_so3(rng.normal(scale=0.01, size=3)))
+    Rm = np.diag(rng.uniform(1e-5, 1e-3, size=6))
+    flt = ErrorStateEKF(x, P0)
+    res = flt.update(m, z, Rm)
+    H = m.jacobian(x)
+    assert H is not None
+    y = m.residual(z, z_hat)
+    S = H @ P0 @ H.T + Rm
+    K = P0 @ H.T @ np.linalg.inv(S)
+    IKH = np.eye(n) - K @ H
+    assert res.accepted and res.mahalanobis2 == pytest.approx(float(y @ np.linalg.solve(S, y)), rel=1e-9)
+    np.testing.assert_allclose(flt.P, IKH @ P0 @ IKH.T + K @ Rm @ K.T, rtol=1e-8, atol=1e-12)
+    expected = x.boxplus(K @ y)
+    np.testing.assert_allclose(flt.x["p"], expected["p"], atol=1e-12)
+    np.testing.assert_allclose(flt.x["scale"], expected["scale"], atol=1e-12)
+
+
+def test_update_with_an_innovation_covariance_not_positive_definite_is_rejected() -> None:
+    lay = imu_state_layout(n_visual_maps=0)
+    flt = ErrorStateEKF(State(lay), np.eye(lay.size) * 0.01)
+    P0 = flt.P.copy()
+    res = flt.update(PositionMeasurement(lay), np.array([0.1, 0.0, 0.0]), -np.eye(3))  # S = -0.99 I
+    assert not res.accepted and res.mahalanobis2 == float("inf")
+    np.testing.assert_array_equal(flt.P, P0)
+    np.testing.assert_array_equal(flt.x["p"], np.zeros(3))
