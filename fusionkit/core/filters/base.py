@@ -20,7 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from fusionkit.core.state import State, StateLayout
 
@@ -89,8 +89,12 @@ class Filter(Protocol):
 
 
 def chi2_gate(dim: int, probability: float) -> float:
-    """The squared Mahalanobis distance below which a ``dim``-dimensional innovation is accepted."""
-    return float(chi2.ppf(probability, dim))
+    """The squared Mahalanobis distance below which a ``dim``-dimensional innovation is accepted.
+
+    The chi-square quantile ``2 P⁻¹(dim/2, probability)`` with ``P⁻¹`` the inverse regularised lower
+    incomplete gamma function (the same number as ``scipy.stats.chi2.ppf``, without importing
+    ``scipy.stats``: about 1.5 s of CPU at every pipeline start on these machines)."""
+    return float(2.0 * gammaincinv(0.5 * dim, probability))
 
 
 def numeric_process_jacobian(model: ProcessModel, x: State, u: Any, dt: float, eps: float = 1e-6) -> F:

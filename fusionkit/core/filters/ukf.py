@@ -17,7 +17,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from numpy.typing import NDArray
 
 from fusionkit.core.filters.base import MeasurementModel, ProcessModel, UpdateResult
@@ -37,6 +36,9 @@ class ErrorStateUKF:
         if P.shape != (n, n):
             raise ValueError(f"P has shape {P.shape}, expected ({n}, {n}) for blocks {x.layout.names()}")
         self.x = x
+        # imported here: filterpy.kalman imports scipy.stats (seconds at start-up), which an EKF run never needs
+        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
         self._points = MerweScaledSigmaPoints(n, alpha=alpha, beta=beta, kappa=kappa)
         self._ukf = UnscentedKalmanFilter(dim_x=n, dim_z=1, dt=1.0, hx=_unused, fx=_unused,
                                           points=self._points)

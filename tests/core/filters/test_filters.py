@@ -309,3 +309,12 @@ def test_update_with_an_innovation_covariance_not_positive_definite_is_rejected(
     assert not res.accepted and res.mahalanobis2 == float("inf")
     np.testing.assert_array_equal(flt.P, P0)
     np.testing.assert_array_equal(flt.x["p"], np.zeros(3))
+
+
+def test_chi2_gate_is_the_chi_square_quantile() -> None:
+    from scipy.stats import chi2
+
+    for dim in (1, 2, 3, 6, 9):
+        for prob in (0.5, 0.95, 0.99, 0.999, 0.9999):
+            assert chi2_gate(dim, prob) == pytest.approx(float(chi2.ppf(prob, dim)), rel=1e-12)
+    assert chi2_gate(2, 0.95) == pytest.approx(5.991, abs=1e-3)
