@@ -14,7 +14,8 @@ Printed, measured in this one run on the same scans:
 With ``--carmen``: the ATE RMSE (after SE2 alignment) on each CARMEN log with configs/lidar_hector.yaml's
 matcher settings, and scans per second there (long: minutes per log; Freiburg 079 about ten).
 With ``loop_closure: true`` (the YAML's setting) the loop-closed ATE of the optimised graph is printed
-too (``trajectory_optimized.tum`` of a run; the streamed poses stay the front end's).
+too (``trajectory_graph.tum`` of a run), the truth-free map conflict of the graph and of the streamed
+poses, and the ATE of the one the node chose for ``trajectory_optimized.tum``.
 ``--odometry-noise 0.05`` adds a simulated wheel-odometry prior (a what-if, not scan matching alone).
 """
 
@@ -164,14 +165,20 @@ def carmen(folder: Path, logs: list[str], odometry_noise: float | None, override
             extra = f"; the odometry prior alone: {np.sqrt(np.mean(odo_err**2)):.3f} m"
         t1 = time.perf_counter()
         node.close()  # with loop_closure: optimises the pose graph (node.optimized, one row per scan)
-        if node.optimized is not None:
-            opt = ate_errors(node.optimized[:, :2], np.array([truth[p.t_ns] for p in out]))
+        if node.optimized is not None and node.graph_poses is not None:
+            ref_xy = np.array([truth[p.t_ns] for p in out])
+            opt = ate_errors(node.optimized[:, :2], ref_xy)
+            gra = ate_errors(node.graph_poses[:, :2], ref_xy)
             g = node.graph
             assert g is not None
-            extra += (f"; loop-closed at the end ({g.loops} closures, {g.rejected_inconsistent} removed as "
+            cg, cs = node.conflict["graph"].fraction, node.conflict["streamed"].fraction
+            extra += (f"; loop-closed graph ({g.loops} closures, {g.rejected_inconsistent} removed as "
                       f"inconsistent, {len(g.ambiguous_steps)} aliased steps; "
                       f"finish {time.perf_counter() - t1:.1f} s): "
-                      f"ATE RMSE {np.sqrt(np.mean(opt**2)):.3f} m (max {opt.max():.3f})")
+                      f"ATE RMSE {np.sqrt(np.mean(gra**2)):.3f} m (max {gra.max():.3f}); map conflict graph "
+                      f"{cg:.4f}, streamed {cs:.4f} -> trajectory_optimized.tum = "
+                      f"{'graph' if node.chose_graph else 'streamed'}: ATE RMSE {np.sqrt(np.mean(opt**2)):.3f} m "
+                      f"(max {opt.max():.3f})")
         print(f"{name}: {len(out)} scans, streamed ATE RMSE {np.sqrt(np.mean(err**2)):.3f} m "
               f"(max {err.max():.3f}), {len(out) / dt:.1f} scans/s{extra}")
 

@@ -2,10 +2,12 @@
 # Run:  fusionkit run configs/lidar_hector.yaml --input ../shared/data/carmen_2d_laser/intel-corrected.log.gz \
 #         --output runs/lidar_intel
 # Writes DIR/trajectory.tum (z = 0, yaw-only orientation), DIR/truth.tum (the log's corrected poses,
-# never shown to the matcher), DIR/trajectory_optimized.tum (the loop-closed poses, written at the end),
+# never shown to the matcher), DIR/trajectory_optimized.tum (THE RESULT, written at the end: the
+# loop-closed graph's poses where its map contradicts itself less than the streamed poses' map does, else
+# the streamed poses; see loop_result), DIR/trajectory_graph.tum (the graph's poses, chosen or not),
 # DIR/map.pgm + DIR/map.yaml (ROS map_server pair), DIR/map.png, DIR/map_grid.npz + DIR/map_session.json
-# (the grid through fusionkit's map store), DIR/run.json.  With loop_closure the map is rebuilt from the
-# loop-closed poses.
+# (the grid through fusionkit's map store; rebuilt from the loop-closed poses when the graph was chosen),
+# DIR/run.json (counter loop_result_graph or loop_result_streamed says which was chosen).
 # For a ROS bag with sensor_msgs/LaserScan, replace the input section (tests/plugins/hector_lidar/
 # test_rosbag_example.py does this):
 #   input: {reader: rosbag, params: {topics: {laser: /scan}}, streams: {laser: {type: laser, source: laser}}}
@@ -52,6 +54,9 @@ nodes:
                                        # older scans, verified and optimised with a robust loss;
                                        # DIR/trajectory_optimized.tum at the end (trajectory.tum keeps the
                                        # poses as streamed); other loop_* keys: `fusionkit schema hector_lidar`
+      loop_result: checked             # trajectory_optimized.tum: the graph only if its map conflicts less
+                                       # (end points where visits further along the path saw free space,
+                                       # none of them truth) than the streamed poses' map; graph: always it
       loop_node_distance_m: 0.0        # every scan a graph node (no motion filter; for dense logs such as
                                        # Freiburg 079, 0.3 m makes the graph ~3x smaller and faster)
       write_map: true                  # map.pgm / map.yaml / map.png in the run directory

@@ -98,6 +98,17 @@ class HectorConfig(StrictModel):
                                      "residual above this are removed as inconsistent (standard deviations)")
     loop_final_pass: bool = Field(True, description="At the end, also match every loop_every-th scan against "
                                   "later visits of its place (corrects early steps no online loop could see)")
+    loop_result: Literal["checked", "graph"] = Field(
+        "checked", description="What trajectory_optimized.tum (and the map) is: checked = the loop-closed graph "
+                               "only where its map contradicts itself less than the streamed poses' map does "
+                               "(end points in space that visits further along the path saw free, "
+                               "fusionkit.plugins.hector_lidar.consistency), else the streamed poses; graph = "
+                               "always the graph.  The graph's own poses also go to trajectory_graph.tum")
+    loop_check_block_m: float = Field(10.0, gt=0, description="Consistency check: path length per block; end "
+                                      "points are checked against blocks that are not the same or next "
+                                      "one, metres")
+    loop_check_tolerance_m: float = Field(0.2, ge=0, description="Consistency check: an end point this close to "
+                                          "a cell the other blocks hit does not conflict, metres")
     loop_odometry_sigma_m: float = Field(0.05, gt=0, description="Graph: std of a scan-to-submap match's "
                                          "translation, metres")
     loop_odometry_sigma_rad: float = Field(0.02, gt=0, description="Graph: std of its rotation, radians")

@@ -175,6 +175,7 @@ class GraphSlam:
         self.ambiguous_steps: list[int] = []
         self.swapped_steps = 0
         self._scans: list[tuple[int, FloatArray]] = []  # per scan: its node and the pose in the node's frame
+        self.node_scans: list[int] = []  # per node: the index of its scan among all scans added
         self._front_at_node: FloatArray | None = None
         self._pending: list[tuple[int, int, FloatArray, FloatArray]] = []  # k, i, z, pose of i the loop implies
         self.pending_loops = 0
@@ -236,6 +237,7 @@ class GraphSlam:
                 self._scans.append((i - 1, rel))
                 return compose(self.poses[-1], rel)
         self._front_at_node = None if front_pose is None else np.asarray(front_pose, dtype=np.float64).copy()
+        self.node_scans.append(len(self._scans))
         self._scans.append((i, np.zeros(3)))
         if i == 0:
             self.poses.append(self._initial.copy())

@@ -20,6 +20,7 @@ from fusionkit.errors import GraphError
 from fusionkit.io.trajectory import Trajectory, write_tum
 from fusionkit.plugins.hector_lidar.attitude import TiltFilter, level_points, tilt_only
 from fusionkit.plugins.hector_lidar.config import HectorConfig
+from fusionkit.plugins.hector_lidar.consistency import MapConflict, map_conflict
 from fusionkit.plugins.hector_lidar.graphslam import GraphSlam, GraphSlamConfig
 from fusionkit.plugins.hector_lidar.grid import MultiResGrid
 from fusionkit.plugins.hector_lidar.mapio import write_map
@@ -64,7 +65,11 @@ class HectorLidar:
         if config.loop_closure:
             self.graph = GraphSlam(graph_config(config))
         self._loop_times: list[int] = []
+        self._front_poses: list[np.ndarray] = []  # the streamed pose of every scan the graph got
         self.optimized: np.ndarray | None = None  # (N, 3) x, y, yaw after close() with loop_closure
+        self.graph_poses: np.ndarray | None = None  # (N, 3) the graph's own result, chosen or not
+        self.conflict: dict[str, MapConflict] = {}  # "graph" / "streamed": the consistency check
+        self.chose_graph: bool | None = None
 
     def _static(self, frame: str) -> np.ndarray:
         tree = self.ctx.tree
@@ -193,6 +198,7 @@ class HectorLidar:
                     self.graph.set_initial(res.xi)
                 self.graph.add(xy, res.xi)
             self._loop_times.append(scan.t_ns)
+            self._front_poses.append(np.asarray(res.xi, dtype=np.float64).copy())
 
     def _emit(self, t_ns: int, xi: np.ndarray, cov3: np.ndarray) -> None:
         cov = np.diag([0.0, 0.0, self.c.unobserved_variance, self.c.unobserved_variance,
@@ -209,17 +215,20 @@ class HectorLidar:
         if self.graph is not None and self._loop_times:
             g = self.graph
             with self.ctx.task("loop_closure"):
-                self.optimized = g.finish()
+                self.graph_poses = g.finish()
+                self.optimized = self._choose(g)
             self.ctx.count("loop_closures", g.loops)
             self.ctx.count("loop_closures_rejected_aliased", g.rejected_aliased)
             self.ctx.count("loop_closures_rejected_inconsistent", g.rejected_inconsistent)
             self.ctx.count("graph_aliased_steps", len(g.ambiguous_steps))
+            self.ctx.count("loop_result_graph" if self.chose_graph else "loop_result_streamed")
             if out is not None:
-                P = self.optimized
-                q = np.column_stack((np.zeros((len(P), 2)), np.sin(P[:, 2] / 2), np.cos(P[:, 2] / 2)))
-                write_tum(out / "trajectory_optimized.tum",
-                          Trajectory.from_arrays(self._loop_times, np.column_stack((P[:, :2], np.zeros(len(P)))), q))
-            if self.c.write_map:
+                results = (("trajectory_optimized.tum", self.optimized), ("trajectory_graph.tum", self.graph_poses))
+                for fname, P in results:
+                    q = np.column_stack((np.zeros((len(P), 2)), np.sin(P[:, 2] / 2), np.cos(P[:, 2] / 2)))
+                    write_tum(out / fname, Trajectory.from_arrays(
+                        self._loop_times, np.column_stack((P[:, :2], np.zeros(len(P)))), q))
+            if self.c.write_map and self.chose_graph:  # else the streamed poses' own map
                 level = self._optimized_map().finest
         if out is None or not self.c.write_map or self.slam.xi is None:
             return
@@ -231,13 +240,31 @@ class HectorLidar:
         self.map_files = [p.name for p in paths] + [f"{self.c.map_name}_grid.npz", f"{self.c.map_name}_session.json"]
         self.ctx.count("map_files_written", len(self.map_files))
 
+    def _choose(self, g: GraphSlam) -> np.ndarray:
+        """The offline result: the graph's poses, or (``loop_result: checked``) the streamed ones where the
+        graph's map contradicts itself more (:func:`map_conflict` on the graph's node scans, both ways)."""
+        assert self.graph_poses is not None
+        front = np.array(self._front_poses).reshape(-1, 3)
+        nodes = np.asarray(g.node_scans, dtype=np.intp)
+        sensor = self.T_body_laser[:2, 3]
+        kw = {"block_m": self.c.loop_check_block_m, "tolerance_m": self.c.loop_check_tolerance_m}
+        self.conflict = {"graph": map_conflict(np.array(g.poses), g.pts, sensor, **kw),
+                         "streamed": map_conflict(front[nodes], g.pts, sensor, **kw)}
+        cg, cs = self.conflict["graph"].fraction, self.conflict["streamed"].fraction
+        self.chose_graph = self.c.loop_result == "graph" or cg < cs
+        self.ctx.log.info("%s: map conflict of the loop-closed graph %.4f, of the streamed poses %.4f: "
+                          "trajectory_optimized.tum is the %s (loop_result: %s)", self.name, cg, cs,
+                          "graph's" if self.chose_graph else "streamed poses", self.c.loop_result)
+        return self.graph_poses if self.chose_graph else front
+
     def _optimized_map(self) -> MultiResGrid:
-        """The occupancy grid rebuilt from every scan at its loop-closed pose (finest level only)."""
-        assert self.graph is not None
+        """The occupancy grid rebuilt from the graph's node scans at their loop-closed poses (finest level)."""
+        assert self.graph is not None and self.optimized is not None
         c = self.c
         grid = MultiResGrid(c.resolution_m, 1, c.initial_size_m, c.p_occupied, c.p_free, c.logodds_clamp)
         sensor = self.T_body_laser[:2, 3]
-        for xi, pts in zip(self.graph.poses, self.graph.pts, strict=True):  # the graph's nodes
+        for k, pts in zip(self.graph.node_scans, self.graph.pts, strict=True):
+            xi = self.optimized[k]  # the graph's pose of that node
             ends = transform_points(xi, pts)
             origin = transform_points(xi, sensor[None, :])[0]
             grid.integrate(origin, ends, np.ones(len(ends), bool))

@@ -379,8 +379,8 @@ def test_pipeline_on_freiburg_079_prefix(shared_data, tmp_path: Path) -> None:  
     root = Path(__file__).resolve().parents[3]
     result = run_pipeline(root / "configs" / "lidar_hector.yaml", str(log), out, keep_poses=True)
     assert result.summary["status"] == "ok"
-    for name in ("trajectory.tum", "trajectory_optimized.tum", "truth.tum", "map.pgm", "map.yaml", "map.png",
-                 "run.json"):
+    for name in ("trajectory.tum", "trajectory_optimized.tum", "trajectory_graph.tum", "truth.tum", "map.pgm",
+                 "map.yaml", "map.png", "run.json"):
         assert (out / name).is_file(), name
     truth = np.loadtxt(out / "truth.tum")
     est = np.loadtxt(out / "trajectory.tum")
@@ -395,4 +395,7 @@ def test_pipeline_on_freiburg_079_prefix(shared_data, tmp_path: Path) -> None:  
     meta = yaml.safe_load((out / "map.yaml").read_text())
     assert meta["image"] == "map.pgm"
     summary = json.loads((out / "run.json").read_text())
-    assert summary["nodes"]["hector"]["counters"]["scans_matched"] == len(est)
+    counters = summary["nodes"]["hector"]["counters"]
+    assert counters["scans_matched"] == len(est)
+    # the truth-free check chose one of the two for trajectory_optimized.tum
+    assert counters.get("loop_result_graph", 0) + counters.get("loop_result_streamed", 0) == 1
