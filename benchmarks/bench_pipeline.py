@@ -1,7 +1,8 @@
 """The whole helmet pipeline against real time, side by side with bare ORB extraction on the same frames.
 
     .venv/bin/python benchmarks/bench_pipeline.py [--seconds 20] [--pattern circle_in]
-        [--blas-threads 1] [--mapping config|inline|thread] [--opencv-threads N] [--no-profile]
+        [--blas-threads 1] [--mapping config|inline|thread] [--mapping-lag K] [--opencv-threads N]
+        [--no-profile] [--per-thread]
 
 Data: a simulated helmet walk (``fusionkit simulate --pattern P --seconds S``: a EuRoC folder, 20 Hz
 752 x 480 grey frames, 200 Hz IMU), written once under ``runs/bench_pipeline/`` and read back by later
@@ -22,11 +23,19 @@ figure that reads on a loaded machine: 2 cores give 2 CPU s per second), and pip
 CPU.  With ``--profile`` (the default) the run's ``profile.csv`` is summarised per node and thread
 (``fusionkit profile`` does the same in full): total wall time of each node's cycles and of its
 largest tasks, per recording second, and the tracker's keyframe and mapping counters from run.json.
+Task times are wall time: on a loaded machine they say where the time goes (shares), not how long.
+
+``--per-thread`` runs the pipeline in this process instead (``runner.run_pipeline``, the engine of
+``fusionkit run``, with the same BLAS cap) and samples every thread's CPU time from /proc: the tracking
+(main) thread, the local mapping thread, and the native pools (OpenCV, BLAS).  It also prints a
+free-core bound, recording span / CPU of the busiest thread: the real-time factor two idle cores could
+give at best, with no GIL waits.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -58,7 +67,7 @@ def recording(pattern: str, seconds: float) -> Path:
     return rec
 
 
-def pipeline_config(mapping: str) -> tuple[Path, int]:
+def pipeline_config(mapping: str, lag: int | None) -> tuple[Path, int]:
     """``configs/helmet_vio.yaml`` reading a EuRoC folder (and the tracker's ``n_features``)."""
     cfg = yaml.safe_load((ROOT / "configs" / "helmet_vio.yaml").read_text(encoding="utf-8"))
     cfg["input"] = {"reader": "euroc",
@@ -68,7 +77,11 @@ def pipeline_config(mapping: str) -> tuple[Path, int]:
     params = cfg["nodes"]["tracker"]["params"]
     if mapping != "config":
         params["mapping"] = mapping
-    path = OUT / f"helmet_vio_euroc_{params['mapping']}.yaml"
+    tag = params.get("mapping", "thread")
+    if lag is not None:
+        params["mapping_max_lag_keyframes"] = lag
+        tag += f"lag{lag}"
+    path = OUT / f"helmet_vio_euroc_{tag}.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False), encoding="utf-8")
     return path, int(params.get("n_features", 1000))
 
@@ -91,10 +104,16 @@ def main() -> None:
     ap.add_argument("--blas-threads", type=int, default=1, help="fusionkit run --blas-threads (0: library default)")
     ap.add_argument("--mapping", default="config", choices=["config", "inline", "thread"],
                     help="the tracker's local mapping: as configured, in the tracking thread, or its own thread")
+    ap.add_argument("--mapping-lag", type=int, default=None,
+                    help="the tracker's mapping_max_lag_keyframes (thread mode: 0 = a new keyframe waits for the "
+                         "back end; default: as configured)")
     ap.add_argument("--opencv-threads", type=int, default=None,
                     help="OPENCV_FOR_THREADS_NUM for the pipeline and cv2.setNumThreads for the baseline "
                          "(default: OpenCV's own)")
     ap.add_argument("--no-profile", action="store_true", help="run without --profile (no breakdown)")
+    ap.add_argument("--per-thread", action="store_true",
+                    help="run the pipeline in this process (runner.run_pipeline, as fusionkit run does) and "
+                         "report the CPU time of each thread (tracking, local mapping, native pools)")
     args = ap.parse_args()
 
     import cv2
@@ -102,7 +121,7 @@ def main() -> None:
     if args.opencv_threads is not None:
         cv2.setNumThreads(args.opencv_threads)
     rec = recording(args.pattern, args.seconds)
-    cfg_path, n_features = pipeline_config(args.mapping)
+    cfg_path, n_features = pipeline_config(args.mapping, args.mapping_lag)
     pngs = sorted((rec / "mav0" / "cam0" / "data").glob("*.png"))
     w0, c0 = time.perf_counter(), time.process_time()
     images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in pngs]
@@ -112,7 +131,7 @@ def main() -> None:
     h, w = images[0].shape[:2]  # type: ignore[union-attr]
 
     base = [bare_orb(images, n_features)]
-    run_dir = OUT / f"run_{args.pattern}_{args.seconds:g}s"
+    run_dir = OUT / f"run_{args.pattern}_{args.seconds:g}s_{cfg_path.stem.rpartition('_')[2]}"
     cmd = [*FUSIONKIT, "run", str(cfg_path), "--input", str(rec), "--output", str(run_dir), "-q",
            "--blas-threads", str(args.blas_threads)]
     if not args.no_profile:
@@ -120,12 +139,16 @@ def main() -> None:
     env = dict(os.environ)
     if args.opencv_threads is not None:
         env["OPENCV_FOR_THREADS_NUM"] = str(args.opencv_threads)
-    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    w0 = time.perf_counter()
-    subprocess.run(cmd, check=True, cwd=ROOT, env=env)
-    pipe_wall = time.perf_counter() - w0
-    ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    pipe_cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
+    threads: dict[str, float] = {}
+    if args.per_thread:
+        pipe_wall, pipe_cpu, threads = in_process(cfg_path, rec, run_dir, args.blas_threads, not args.no_profile)
+    else:
+        ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        w0 = time.perf_counter()
+        subprocess.run(cmd, check=True, cwd=ROOT, env=env)
+        pipe_wall = time.perf_counter() - w0
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        pipe_cpu = (ru1.ru_utime - ru0.ru_utime) + (ru1.ru_stime - ru0.ru_stime)
     base.append(bare_orb(images, n_features))
     orb_wall, orb_cpu = min(b[0] for b in base), min(b[1] for b in base)
 
@@ -142,6 +165,12 @@ def main() -> None:
             ("helmet pipeline (fusionkit run)", pipe_wall, pipe_cpu)]
     for name, wall, cpu in rows:
         print(f"{name:44s} {wall:8.2f} {cpu:8.2f} {cpu / span:12.3f} {span / wall:12.2f}")
+    for name, cpu in sorted(threads.items(), key=lambda kv: -kv[1]):
+        print(f"  thread {name:36s} {'':8s} {cpu:8.2f} {cpu / span:12.3f}")
+    if threads:
+        busiest = max(threads.values())
+        print(f"free-core bound (recording span / CPU of the busiest thread; no GIL waits, no other load): "
+              f"{span / busiest:.2f}x real time")
     print(f"pipeline / bare ORB: CPU {pipe_cpu / orb_cpu:.2f}x, wall {pipe_wall / orb_wall:.2f}x; "
           f"run.json wall {summary['wall_time_s']:.2f} s, real-time factor {summary['realtime_factor']:.3f}")
     nodes = summary.get("nodes", {})
@@ -154,6 +183,53 @@ def main() -> None:
               + (f"; {extra}" if extra else ""))
     if not args.no_profile:
         breakdown(run_dir / "profile.csv", span)
+
+
+def in_process(cfg_path: Path, rec: Path, run_dir: Path, blas_threads: int,
+               profile: bool) -> tuple[float, float, dict[str, float]]:
+    """``run_pipeline`` here (the engine of ``fusionkit run``), sampling each thread's CPU time from
+    ``/proc/self/task`` every 0.2 s: Python threads by name, the others (OpenCV's and BLAS's pools) as
+    ``native``."""
+    import threading
+
+    from threadpoolctl import threadpool_limits
+
+    from fusionkit.runner import run_pipeline
+
+    tick = os.sysconf("SC_CLK_TCK")
+    last: dict[int, tuple[str, float]] = {}
+    first: dict[int, float] = {}  # each thread's CPU when first seen (the main thread's includes the baseline)
+    done = threading.Event()
+
+    def sample() -> None:
+        while True:
+            names = {t.native_id: t.name for t in threading.enumerate()}
+            for task in Path("/proc/self/task").iterdir():
+                tid = int(task.name)
+                try:
+                    f = (task / "stat").read_text().rpartition(")")[2].split()
+                except OSError:
+                    continue
+                cpu = (int(f[11]) + int(f[12])) / tick
+                prev = last.get(tid)
+                name = names.get(tid) or (prev[0] if prev else "native (OpenCV / BLAS pools)")
+                last[tid] = (name, cpu)
+                first.setdefault(tid, cpu if name in ("MainThread", "cpu_sampler") else 0.0)
+            if done.wait(0.2):
+                return
+
+    sampler = threading.Thread(target=sample, name="cpu_sampler", daemon=True)
+    c0, w0 = time.process_time(), time.perf_counter()
+    sampler.start()
+    with threadpool_limits(limits=blas_threads) if blas_threads > 0 else contextlib.nullcontext():
+        run_pipeline(cfg_path, str(rec), run_dir, profile=profile)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    done.set()
+    sampler.join()
+    out: dict[str, float] = {}
+    for tid, (name, t) in last.items():
+        out[name] = out.get(name, 0.0) + t - first[tid]
+    return wall, cpu, out
 
 
 def breakdown(csv_path: Path, span: float, top: int = 12) -> None:
