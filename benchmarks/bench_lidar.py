@@ -58,13 +58,14 @@ def walk(n: int) -> list[np.ndarray]:
     return [np.array([-4 + 0.5 * tk, 0.8 * np.sin(0.3 * tk), 0.3 * np.sin(0.5 * tk)]) for tk in t]
 
 
-def time_slam(config: HectorConfig, scans: list[np.ndarray], first: np.ndarray) -> tuple[float, np.ndarray]:
+def time_slam(config: HectorConfig, scans: list[np.ndarray], first: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """Wall and CPU seconds (this process) of the steps, and the poses."""
     slam = HectorSlam(config, initial_pose=first)
     est = []
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for pts in scans:
         est.append(slam.step(pts).xi)
-    return time.perf_counter() - t0, np.array(est)
+    return time.perf_counter() - t0, time.process_time() - c0, np.array(est)
 
 
 def main() -> None:
@@ -89,23 +90,24 @@ def main() -> None:
     scans = [raycast(xi, args.beams, rng) for xi in poses]
     truth = np.array(poses)
     rows = []
-    t, est = time_slam(HectorConfig(), scans, poses[0])
-    rows.append(("hector_lidar (3 levels)", t, np.sqrt(np.mean(np.sum((est[:, :2] - truth[:, :2]) ** 2, 1)))))
-    t1, est1 = time_slam(HectorConfig(levels=1), scans, poses[0])
-    rows.append(("single-level GN", t1, np.sqrt(np.mean(np.sum((est1[:, :2] - truth[:, :2]) ** 2, 1)))))
+    t, c, est = time_slam(HectorConfig(), scans, poses[0])
+    rows.append(("hector_lidar (3 levels)", t, c, np.sqrt(np.mean(np.sum((est[:, :2] - truth[:, :2]) ** 2, 1)))))
+    t1, c1, est1 = time_slam(HectorConfig(levels=1), scans, poses[0])
+    rows.append(("single-level GN", t1, c1, np.sqrt(np.mean(np.sum((est1[:, :2] - truth[:, :2]) ** 2, 1)))))
     g = MultiResGrid(0.05, 3, 40.0, 0.9, 0.4, 8.0)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for xi, pts in zip(poses, scans, strict=True):
-        c, s = np.cos(xi[2]), np.sin(xi[2])
-        w = np.column_stack((c * pts[:, 0] - s * pts[:, 1] + xi[0], s * pts[:, 0] + c * pts[:, 1] + xi[1]))
+        cs, sn = np.cos(xi[2]), np.sin(xi[2])
+        w = np.column_stack((cs * pts[:, 0] - sn * pts[:, 1] + xi[0], sn * pts[:, 0] + cs * pts[:, 1] + xi[1]))
         g.integrate(xi[:2], w, np.ones(len(w), bool))
-    t2 = time.perf_counter() - t0
-    rows.append(("bare grid update (every scan)", t2, float("nan")))
+    rows.append(("bare grid update (every scan)", time.perf_counter() - t0, time.process_time() - c0, float("nan")))
     n = len(scans)
     print(f"{n} scans of {args.beams} beams, 40 Hz walk at 0.5 m/s (one process; set OMP_NUM_THREADS=1)")
-    print(f"{'':32s} {'scans/s':>9s} {'ratio to ours':>14s} {'position RMSE m':>16s}")
-    for name, tt, err in rows:
-        print(f"{name:32s} {n / tt:9.1f} {t / tt:14.2f} {err:16.4f}")
+    print("scans/s by wall clock and by this process's CPU time (the CPU figure is the one that a loaded machine "
+          "does not inflate)")
+    print(f"{'':32s} {'scans/s':>9s} {'CPU scans/s':>12s} {'CPU ratio to ours':>18s} {'position RMSE m':>16s}")
+    for name, tt, cc, err in rows:
+        print(f"{name:32s} {n / tt:9.1f} {n / cc:12.1f} {c / cc:18.2f} {err:16.4f}")
     if args.carmen is not None:
         if args.graph_only:
             graph_only(args.carmen, args.logs.split(","), args.set, args.out)

@@ -32,7 +32,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fusionkit.plugins.hector_lidar.matcher import transform_points
-from fusionkit.plugins.hector_lidar.posegraph import edge_residuals, graph_cost, optimize_pose_graph
+from fusionkit.plugins.hector_lidar.posegraph import (
+    edge_residuals,
+    graph_cost,
+    optimize_pose_graph,
+    sqrt_information,
+)
 from fusionkit.plugins.hector_lidar.slam import compose, relative
 from fusionkit.plugins.hector_lidar.submap import (
     LikelihoodField,
@@ -66,6 +71,8 @@ class GraphSlamConfig:
     odo_sigma_m: float = 0.05
     odo_sigma_rad: float = 0.02
     odo_robust_c: float = 3.0
+    odo_information: str = "isotropic"  # "hessian": the match's J^T J shapes the translation information
+    odo_min_conditioning: float = 0.01  # "hessian": weakest direction's sigma at most odo_sigma_m / sqrt(this)
     free_space_weight: float = 0.0
     free_space_margin_m: float = 0.3
     ambiguous_margin: float = 0.06
@@ -250,10 +257,12 @@ class GraphSlam:
         world = self._submap_points(keys, pred, reach)
         xi = pred
         alts: list[FloatArray] = []
+        H_match: FloatArray | None = None
         if len(world) >= 10:
             found = self._match(world, pts, pred, c.window_m, c.window_rad, pred, c.motion_penalty)
             if found:
                 xi = found[0][2]
+                H_match = found[0][3]
                 alts = _rivals(found, c.ambiguous_margin, c.ambiguous_alternatives)
                 if alts:
                     self.ambiguous_steps.append(i)
@@ -263,6 +272,8 @@ class GraphSlam:
         if alts and c.ambiguous_mode == "inflate":
             sigma = np.array([c.ambiguous_sigma_m, c.ambiguous_sigma_m, c.ambiguous_sigma_rad])
             alts = []
+        elif c.odo_information == "hessian" and H_match is not None:
+            sigma = self._shaped_information(H_match, self.poses[-1][2])
         alt_z = np.array([relative(self.poses[-1], a) for a in alts]).reshape(-1, 3)
         self.edges.append((i - 1, i, z, sigma, False, alt_z))
         self.poses.append(np.asarray(xi, dtype=np.float64).copy())
@@ -271,6 +282,20 @@ class GraphSlam:
         if c.loop_closure and i % c.loop_every == 0 and i > c.loop_min_separation and self._try_loops(i):
             self.optimize()
         return self.poses[-1].copy()
+
+    def _shaped_information(self, H: FloatArray, theta_i: float) -> FloatArray:
+        """Square-root information (3, 3) of a step: ``odo_sigma_m`` along the match's best-constrained
+        direction, more along a weaker one by ``1 / sqrt(conditioning)`` (a corridor: weak along it)."""
+        c = self.c
+        ct, st = np.cos(theta_i), np.sin(theta_i)
+        R = np.array([[ct, -st], [st, ct]])
+        Ht = R.T @ (0.5 * (H[:2, :2] + H[:2, :2].T)) @ R  # in the frame of pose i, as the residual is
+        lam, V = np.linalg.eigh(Ht)
+        kappa = np.clip(lam / max(float(lam[-1]), 1e-12), c.odo_min_conditioning, 1.0)
+        W = np.zeros((3, 3))
+        W[:2, :2] = np.diag(np.sqrt(kappa) / c.odo_sigma_m) @ V.T
+        W[2, 2] = 1.0 / c.odo_sigma_rad
+        return W
 
     def _try_loops(self, i: int) -> bool:
         c = self.c
@@ -391,7 +416,10 @@ class GraphSlam:
         I = np.array([e[0] for e in self.edges], dtype=np.intp)
         J = np.array([e[1] for e in self.edges], dtype=np.intp)
         Z = np.array([e[2] for e in self.edges])
-        S = np.array([e[3] for e in self.edges])
+        if all(np.shape(e[3]) == (3,) for e in self.edges):  # stds only
+            S = np.array([e[3] for e in self.edges])
+        else:
+            S = np.array([sqrt_information(np.asarray(e[3])[None])[0] for e in self.edges])
         C = np.where(np.array([e[4] for e in self.edges]), c.loop_robust_c, c.odo_robust_c)
         return I, J, Z, S, C
 

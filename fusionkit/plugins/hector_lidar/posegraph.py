@@ -1,7 +1,9 @@
 """A small SE(2) pose-graph optimiser: sparse Gauss-Newton with a robust (Cauchy) weight per edge.
 
 Nodes are poses ``(x, y, theta)``; an edge ``(i, j, z, sigma)`` says pose ``j`` seen from pose ``i`` is
-``z`` (``relative(x_i, x_j)``), with standard deviations ``sigma = (s_xy, s_xy, s_theta)``.  The
+``z`` (``relative(x_i, x_j)``), with standard deviations ``sigma = (s_xy, s_xy, s_theta)`` or a full
+square-root information matrix ``W`` (3, 3) (whitened residual ``W e``: a corridor match is weak
+along the corridor).  The
 residual of an edge is ``e = (R_i^T (t_j - t_i) - z_t, wrap(theta_j - theta_i - z_theta)) / sigma``.  Each
 iteration reweights every edge by the Cauchy weight ``1 / (1 + |e|^2 / c^2)`` of its whole residual
 (iteratively reweighted least squares), so a wrong edge (a false loop, or an aliased scan-to-scan
@@ -20,7 +22,7 @@ from numpy.typing import NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.linalg import spsolve
 
-__all__ = ["edge_residuals", "graph_cost", "optimize_pose_graph"]
+__all__ = ["edge_residuals", "graph_cost", "optimize_pose_graph", "sqrt_information"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -30,13 +32,26 @@ def _wrap(a: FloatArray) -> FloatArray:
     return np.asarray((a + np.pi) % (2.0 * np.pi) - np.pi)
 
 
+def sqrt_information(S: FloatArray) -> FloatArray:
+    """``W`` (M, 3, 3) with ``W e`` the whitened residual: from stds (M, 3), or already (M, 3, 3)."""
+    S = np.asarray(S, dtype=np.float64)
+    if S.ndim == 3:
+        return S
+    W = np.zeros((len(S), 3, 3))
+    W[:, [0, 1, 2], [0, 1, 2]] = 1.0 / S
+    return W
+
+
 def edge_residuals(P: FloatArray, I: IntArray, J: IntArray, Z: FloatArray, S: FloatArray) -> FloatArray:
-    """Whitened residuals (M, 3) of the edges ``I -> J`` with measurements ``Z`` and stds ``S``."""
+    """Whitened residuals (M, 3) of the edges ``I -> J`` with measurements ``Z``; ``S``: stds (M, 3) or
+    square-root information matrices (M, 3, 3) (:func:`sqrt_information`)."""
     a, b = P[I], P[J]
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
     r = np.column_stack((c * dx + s * dy - Z[:, 0], -s * dx + c * dy - Z[:, 1], _wrap(b[:, 2] - a[:, 2] - Z[:, 2])))
-    return np.asarray(r / S)
+    if np.ndim(S) == 2:
+        return np.asarray(r / S)
+    return np.asarray(np.einsum("mij,mj->mi", S, r))
 
 
 def graph_cost(P: FloatArray, I: IntArray, J: IntArray, Z: FloatArray, S: FloatArray,
@@ -96,7 +111,7 @@ def optimize_pose_graph(poses: FloatArray, I: IntArray, J: IntArray, Z: FloatArr
         Jm[:, 0, 3], Jm[:, 0, 4] = c, s
         Jm[:, 1, 3], Jm[:, 1, 4] = -s, c
         Jm[:, 2, 5] = 1.0
-        Jw = Jm / S[:, :, None]
+        Jw = Jm / S[:, :, None] if S.ndim == 2 else np.einsum("mij,mjk->mik", S, Jm)
         H_e = np.einsum("mki,mkj->mij", Jw, Jw) * w[:, None, None]
         g_e = np.einsum("mki,mk->mi", Jw, r) * w[:, None]
         H = coo_matrix((H_e.reshape(-1), (ri, ci)), shape=(3 * n, 3 * n)).tocsc()
