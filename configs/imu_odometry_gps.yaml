@@ -57,6 +57,12 @@ nodes:
         mode: gps_track                # start once the GPS has moved min_track_m: position, velocity and
                                        # heading from the fixes (the Husky is rolling from the first second)
         gps_source: gps_fix            # the GPS port below
+        before_track:                  # publish from the IMU until the GPS track gives the heading (no gap at
+                                       # the start; the map output jumps once there, the odom output never)
+          yaw_std_rad: 3.0             # yaw sigma until then, rad (unknown)
+          position_std_m: 10.0         # position sigma until then, m
+          velocity_std_m_s: 1.0        # velocity sigma at the start, m/s (the Husky may be rolling)
+        static_samples: 10             # IMU samples averaged for the tilt of that start
         min_track_m: 2.0               # m between the two fixes: the first pose 3.35 s after the first fix
                                        # (8 m: 9.75 s, the same track); 1 m fix noise leaves the heading to
                                        # the filter

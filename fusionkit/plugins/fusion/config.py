@@ -95,6 +95,43 @@ class SourceConfig(StrictModel):
         return self
 
 
+class VisualInertialConfig(StrictModel):
+    """Visual-inertial alignment of each new visual map (the inertial initialisation of VINS-Mono and
+    ORB-SLAM3): from the map's first pose on, its poses and the IMU integrated from there are aligned by
+    maximum likelihood (scale, gravity direction, velocities, accelerometer bias; fusion/vi_align.py), and
+    the result, with its covariance, replaces the filter's estimate of them."""
+
+    every_s: float = Field(0.5, gt=0, description="Align again after this much more of the map's poses, s")
+    min_window_s: float = Field(1.0, gt=0, description="First alignment once the map's poses span this, s")
+    max_window_s: float = Field(10.0, gt=0, description="Last alignment once they span this, s (the window "
+                                "grows from the map's first pose; after it the filter alone goes on)")
+    handover_scale_std_frac: float = Field(0.05, gt=0, description="Hand an alignment to the filter only "
+                                           "when its scale sigma is below this fraction of the scale")
+    repeat: bool = Field(True, description="Hand every later alignment (up to max_window_s) to the filter "
+                                           "too; False: the first one only")
+    accel_noise_density: float | None = Field(None, gt=0, description="Accelerometer white noise of the "
+                                              "alignment, m/s^2/sqrt(Hz); None: the filter's")
+    accel_bias_walk: float | None = Field(None, ge=0, description="Accelerometer-bias random walk of the "
+                                          "alignment, m/s^3/sqrt(Hz) (one bias per bias_segment_s); None: the "
+                                          "filter's accel_random_walk; 0: one constant bias")
+    bias_segment_s: float = Field(1.0, gt=0, description="Length of each bias segment of the alignment, s")
+    tilt_std_rad: float = Field(0.05, gt=0, description="Prior sigma of the tilt correction of the "
+                                                        "filter's attitude at the map's start, rad")
+
+
+class BeforeTrackConfig(StrictModel):
+    """gps_track: publish from the IMU before the GPS track gives the heading, so that the output has no gap
+    at the start.  The filter starts on the ``static_samples``-th IMU sample (tilt from their mean specific
+    force, yaw 0 with a large sigma, at the origin); GPS sources are not fused until the track gives the
+    heading; then position, velocity and attitude are set from the track (the map output jumps there, the
+    odom output, which integrates only the predictions, does not)."""
+
+    yaw_std_rad: float = Field(3.0, gt=0, description="Yaw sigma until the heading is known, rad (3: unknown)")
+    position_std_m: float = Field(10.0, gt=0, description="Position sigma until then, m (the ENU origin is "
+                                                          "the first fix)")
+    velocity_std_m_s: float = Field(1.0, gt=0, description="Velocity sigma at the start, m/s (it may be moving)")
+
+
 class InitConfig(StrictModel):
     mode: Literal["static", "gps_track", "imu_orientation"] = Field(
         "static", description="static: stand still for static_samples IMU samples (tilt from gravity, gyro bias "
@@ -131,8 +168,16 @@ class InitConfig(StrictModel):
                                            "tracker displacement / inertial displacement, and tie the map then; "
                                            "None: tie at the first pose with init.scale")
     scale_baseline_std_frac: float = Field(0.2, gt=0, description="Sigma of that first scale, as a fraction")
+    visual_inertial: VisualInertialConfig | None = Field(None, description="Visual maps: a visual-inertial "
+                                                          "alignment from each new map's first pose on, handed "
+                                                          "to the filter as its scale, velocity, attitude, "
+                                                          "accelerometer bias and map tie; None: the filter "
+                                                          "alone finds them")
     gps_source: str | None = Field(None, description="gps_track: the source (input port) whose fixes start it")
     min_track_m: float = Field(2.0, gt=0, description="gps_track: distance between the two fixes, m")
+    before_track: BeforeTrackConfig | None = Field(None, description="gps_track: publish from the IMU (large "
+                                                   "heading sigma) until the track gives the heading; None: no "
+                                                   "output until then")
 
 
 class ImuOrientationConfig(StrictModel):

@@ -113,6 +113,7 @@ class FusionEkf:
         self._n_imu = 0
         self._still = _Stillness(config.zupt.window, config.zupt.accel_std_m_s2, config.zupt.gyro_rad_s)
         self._still_count = 0
+        self._heading_known = True  #: False while a before_track start waits for the GPS heading
         self._zupt_model = VelocityMeasurement(self.layout, frame="world")
 
     # -- setup --------------------------------------------------------------------------------------
@@ -164,12 +165,54 @@ class FusionEkf:
 
     def _start(self, t_ns: int, x0: State) -> None:
         x0["scale"] = [self.c.init.scale]
+        self._heading_known = True
+        if self.engine is not None:  # the heading found after an IMU start (before_track): a new start
+            self._restart(t_ns, x0)
+            return
         self.engine = FusionEngine(self.c.filter, x0, self._P0(), self.noise, self.c.gravity_m_s2,
                                    int(self.c.max_lag_s * 1e9), t0_ns=t_ns)
         self.sources.engine = self.engine
         for port in self.c.sources:
             self._last_seen[port] = t_ns
         self.ctx.log.info("started at t_ns=%d (%s)", t_ns, self.c.init.mode)
+
+    def _restart(self, t_ns: int, x0: State) -> None:
+        """Set position, velocity and attitude (and a fresh covariance) at ``t_ns``, keeping the biases the
+        filter has learnt: an init-only measurement, so that a later replay keeps it in order.  The odom
+        output integrates only predictions, so it does not jump."""
+        assert self.engine is not None
+        P0 = self._P0()
+
+        def apply(flt: Any, z: Any) -> None:
+            x = x0.copy()
+            x["ba"], x["bg"] = flt.x["ba"], flt.x["bg"]
+            flt.x, flt.P = x, P0.copy()
+
+        m = Measurement("heading_found", self._zupt_model, None, np.zeros((0, 0)), None, on_apply=apply,
+                        init_only=True)
+        self.engine.measure(t_ns, m)
+        self.ctx.count("heading_found")
+        self.ctx.log.info("heading found at t_ns=%d: state set from the GPS track (map output jumps, odom not)", t_ns)
+
+    def _imu_start_before_track(self, rec: ImuSample) -> None:
+        """gps_track with before_track: start from the IMU alone, heading unknown."""
+        bt = self.c.init.before_track
+        assert bt is not None
+        self._static.append((rec.gyro_rad_s, rec.accel_m_s2))
+        if len(self._static) < self.c.init.static_samples:
+            return
+        f = np.mean([s[1] for s in self._static], axis=0)
+        self._static.clear()
+        self._start(rec.t_ns, State(self.layout, {"R": tilt_from_gravity(f)}))
+        self._heading_known = False
+        assert self.engine is not None
+        P = self.engine.flt.P.copy()
+        ip, iv, iR = self.layout.slice("p"), self.layout.slice("v"), self.layout.slice("R")
+        P[ip, ip] = np.eye(3) * bt.position_std_m**2
+        P[iv, iv] = np.eye(3) * bt.velocity_std_m_s**2
+        P[iR.start + 2, iR.start + 2] = bt.yaw_std_rad**2
+        self.engine.flt.P = P
+        self.ctx.log.info("started from the IMU before the GPS heading (yaw sigma %.2f rad)", bt.yaw_std_rad)
 
     def _static_init(self, rec: ImuSample) -> None:
         self._static.append((rec.gyro_rad_s, rec.accel_m_s2))
@@ -217,7 +260,7 @@ class FusionEkf:
                 self._timed_out.discard(port)
                 self.ctx.log.info("source %r is back at t_ns=%d", port, record.t_ns)
             self._last_seen[port] = max(record.t_ns, self._last_seen.get(port, record.t_ns))
-        if self.engine is None:
+        if self.engine is None or not self._heading_known:
             if self.c.init.mode == "gps_track" and port == self.c.init.gps_source:
                 meas = self.sources.measurement(port, src, record)
                 axes = list(getattr(meas[1].model, "axes", [])) if meas is not None else []
@@ -225,9 +268,14 @@ class FusionEkf:
                     p = np.zeros(3)
                     p[axes] = np.asarray(meas[1].z, dtype=float)
                     self._track_init(meas[0], p)
-            else:
+                self.ctx.count("gps_track_fixes")
+                return
+            if self.engine is None:
                 self.ctx.count("measurements_before_start")
-            return
+                return
+            if src.model in ("gps", "position"):  # world positions wait for the heading
+                self.ctx.count("measurements_before_heading")
+                return
         meas = self.sources.measurement(port, src, record)
         if meas is None:
             return
@@ -247,6 +295,10 @@ class FusionEkf:
             if self.c.init.mode == "static":
                 self._static_init(rec)
                 return
+            if self.c.init.mode == "gps_track" and self.c.init.before_track is not None:
+                self._imu_start_before_track(rec)
+                if self.engine is None:
+                    return
             if self.c.init.mode != "imu_orientation" or rec.orientation_quat_xyzw is None:
                 return
             p0, R0 = start_from_orientation(rec.orientation_quat_xyzw,
@@ -272,6 +324,7 @@ class FusionEkf:
             if degraded:
                 self.ctx.count("imu_interpolated_samples")
         self._raw.append(raw)
+        self.sources.imu(rec.t_ns, rec.gyro_rad_s, rec.accel_m_s2)
         if eng.imu(rec.t_ns, gyro, accel, saturated, degraded) == "too_old":
             self.ctx.count("imu_too_old")
             return

@@ -36,6 +36,7 @@ from fusionkit.plugins.fusion.aiding import velocity_at_imu
 from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
 from fusionkit.plugins.fusion.engine import FusionEngine, Measurement
 from fusionkit.plugins.fusion.geodesy import EnuOrigin
+from fusionkit.plugins.fusion.vi_align import Alignment, VisualInertialWindow
 
 F = NDArray[np.float64]
 
@@ -84,6 +85,13 @@ class Sources:
         self._baseline: dict[str, tuple[F, F]] = {}
         self._warned: set[str] = set()
         self._zupt_model = VelocityMeasurement(layout, frame="world")
+        self._windows: dict[str, VisualInertialWindow] = {}  #: visual-inertial alignment per map (frame_id)
+        self._aligned_at: dict[str, int] = {}  #: t_ns of each map's latest alignment
+
+    def imu(self, t_ns: int, gyro_rad_s: F, accel_m_s2: F) -> None:
+        """A raw IMU sample, for the visual-inertial alignments under way."""
+        for w in self._windows.values():
+            w.imu(t_ns, gyro_rad_s, accel_m_s2)
 
     def _model(self, port: str, src: SourceConfig) -> Any:
         T = self.T_imu_sensor[port]
@@ -167,6 +175,7 @@ class Sources:
         the map frame's origin, so the tie does not depend on the still unknown scale)."""
         T = self.T_imu_sensor[port]
         vm = self.vmaps.get(rec.frame_id)
+        self._window_pose(port, src, rec, z, T)
         if vm is None:
             known = self.session_in.tie(rec.frame_id) if self.session_in is not None else None
             s0: float | None = None
@@ -208,6 +217,9 @@ class Sources:
             vm.keyframes.append(z[0].copy())
         z_rel = (z[0] - vm.origin, z[1])
         self._visual_still(vm, rec.t_ns, z[0], src)
+        handover = self._align(port, rec, vm)
+        if handover is not None:
+            return handover
         model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
         R = self.noise(src, model, rec.covariance, "pose")
         if src.metric_noise:  # metres -> visual units at the current scale
@@ -270,6 +282,102 @@ class Sources:
         self.engine.measure(rec.t_ns, anchor)
         self.ctx.count(f"{port}_anchors")
         return None
+
+    # -- visual-inertial alignment ---------------------------------------------------------------------
+    def _window_pose(self, port: str, src: SourceConfig, rec: PoseEstimate, z: tuple[F, F], T: F) -> None:
+        """Feed a map's pose to its alignment window (started, with the inertial integration, at the map's
+        first pose)."""
+        vi = self.c.init.visual_inertial
+        if vi is None or self.engine is None:
+            return
+        fid = rec.frame_id
+        w = self._windows.get(fid)
+        if w is None:
+            if fid in self._aligned_at or (self.session_in is not None and self.session_in.tie(fid) is not None):
+                return  # done, or known from the session
+            x, P, lay = self.engine.flt.x, self.engine.flt.P, self.layout
+            iv = lay.slice("v")
+            v_std = max(float(np.sqrt(np.max(np.diag(P[iv, iv])))), 1e-3)
+            w = self._windows[fid] = VisualInertialWindow(
+                x["R"], x["p"], x["v"], x["bg"], T, self.c.gravity_m_s2,
+                vi.accel_noise_density or self.c.accel_noise_density, src.position_std_m, src.metric_noise,
+                self.c.init.accel_bias_std_m_s2, vi.tilt_std_rad, v_std,
+                self.c.accel_random_walk if vi.accel_bias_walk is None else vi.accel_bias_walk, vi.bias_segment_s)
+            self._aligned_at[fid] = rec.t_ns
+            if self.engine.u is not None:  # the sample the filter holds now
+                w.imu(self.engine.t_ns, self.engine.u.gyro_rad_s, self.engine.u.accel_m_s2)
+        w.pose(rec.t_ns, z[0], z[1])
+
+    def _align(self, port: str, rec: PoseEstimate, vm: VisualMap) -> tuple[int, Measurement] | None:
+        """Align the map's window when due; hand a confident result to the filter (an init-only
+        measurement at the pose's time, so that a late pose is replayed in order)."""
+        vi = self.c.init.visual_inertial
+        w = self._windows.get(rec.frame_id)
+        if vi is None or w is None or w.span_s < vi.min_window_s:
+            return None
+        last = w.span_s >= vi.max_window_s
+        if not last and rec.t_ns - self._aligned_at[rec.frame_id] < vi.every_s * 1e9:
+            return None
+        self._aligned_at[rec.frame_id] = rec.t_ns
+        a = w.align()
+        if last:
+            del self._windows[rec.frame_id]
+        if a is None:
+            return None
+        rel = a.scale_std / a.scale
+        self.ctx.count("visual_inertial_alignments")
+        if rel > vi.handover_scale_std_frac:
+            return None
+        if not vi.repeat:
+            self._windows.pop(rec.frame_id, None)
+        self.ctx.count("visual_inertial_handovers")
+        self.ctx.log.info("visual map %r: visual-inertial alignment over %.2f s (%d poses): scale %.5f +- %.2f %%, "
+                          "tilt %.4f rad, accel bias %s", rec.frame_id, w.span_s, a.n_poses, a.scale, 100 * rel,
+                          a.tilt_rad, np.round(a.ba, 4))
+        vm.anchor_t_ns = rec.t_ns
+        vm.turned_rad = 0.0
+        vm.scale_var_rel = 0.0
+        m = Measurement(port, self.models[port], None, np.zeros((0, 0)), None, init_only=True)
+        m.on_apply = self._handover(a, vm.block, vm.origin.copy(), a.rotation_rms_rad / np.sqrt(a.n_poses))
+        return rec.t_ns, m
+
+    def _handover(self, a: Alignment, block: str, origin: F, rot_std: float) -> Any:
+        """Replace the filter's position, velocity, attitude, accelerometer bias, scale and the map's tie by
+        the alignment's, with its covariance carried through ``∂(state)/∂(unknowns)`` (their correlations
+        with the rest of the state dropped); the world yaw keeps the filter's own uncertainty."""
+        lay = self.layout
+        names = ["p", "v", "R", "ba", "scale", block]
+        idx = lay.indices(names)
+
+        def vals(d: F) -> dict[str, Any]:
+            p, v, R, ba, s, R_wv, p_wv = a.values(d, origin)
+            return {"p": p, "v": v, "R": R, "ba": ba, "scale": np.array([s]), block: (p_wv, R_wv)}
+
+        def apply(flt: Filter, z: Any) -> None:
+            x, P = flt.x.copy(), flt.P.copy()
+            iR = lay.slice("R")
+            ez = x["R"].T @ np.array([0.0, 0.0, 1.0])
+            cov = np.zeros((19, 19))
+            cov[:15, :15] = a.cov
+            cov[15, 15] = float(ez @ P[iR, iR] @ ez)
+            cov[16:, 16:] = np.eye(3) * rot_std**2
+            v0 = vals(np.zeros(19))
+            G = np.zeros((len(idx), 19))
+            eps = 1e-6
+            for i in range(19):
+                e = np.zeros(19)
+                e[i] = eps
+                vp, vn = vals(e), vals(-e)
+                G[:, i] = np.concatenate([lay.block(nm).residual(vp[nm], v0[nm])
+                                          - lay.block(nm).residual(vn[nm], v0[nm]) for nm in names]) / (2 * eps)
+            for nm in names:
+                x[nm] = v0[nm]
+            P[idx, :] = 0.0
+            P[:, idx] = 0.0
+            P[np.ix_(idx, idx)] = G @ cov @ G.T
+            flt.x, flt.P = x, 0.5 * (P + P.T)
+
+        return apply
 
     def _map_retie(self, block: str, T: F, src: SourceConfig) -> Any:
         """Move a visual map's origin to the current camera position, keeping the map frame's rotation

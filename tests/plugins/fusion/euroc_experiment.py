@@ -39,6 +39,8 @@ S0 = 1.0  #: initial scale, visual units per metre
 S0_STD = 1.0  #: its sigma
 BA0_STD = 0.1  #: initial accelerometer-bias sigma, m/s^2
 STILL_MODEL = "velocity"  #: init.visual_still_model ("zupt": the older zero-velocity update)
+#: init.visual_inertial (the visual-inertial alignment handed to the filter); None: the filter alone
+VI: dict[str, object] | None = None
 ROT_STD = 0.03  #: rotation sigma given to the filter for the visual poses, rad (0.01 is added; the truth's own
 #: rotation error comes on top: orientation NEES 56 even at 0.03)
 
@@ -58,6 +60,7 @@ class EurocResult:
 
 
 def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int = 0) -> EurocResult:
+    """The experiment on ``seconds`` of the flight with the stand-in's noise drawn from ``seed``."""
     imu = np.loadtxt(root / "mav0/imu0/data.csv", delimiter=",", comments="#")
     gt = np.loadtxt(root / "groundtruth_openvins/V1_01_easy.csv", delimiter=",", comments="#")
     t0 = int(imu[0, 0])
@@ -72,7 +75,7 @@ def run(root: Path, seconds: float = 40.0, filter_kind: str = "ekf", seed: int =
         "init": {"mode": "static", "static_samples": 200, "visual_still_window_s": STILL_S,
                  "scale": S0, "scale_std": S0_STD, "gyro_bias_std_rad_s": 0.001, "tilt_std_rad": 0.01,
                  "accel_bias_std_m_s2": BA0_STD,
-                 "scale_baseline_m": BASELINE_M, "visual_still_model": STILL_MODEL},
+                 "scale_baseline_m": BASELINE_M, "visual_still_model": STILL_MODEL, "visual_inertial": VI},
         "sources": {"pose_vis": {"model": "visual_pose", "measures": MEASURES,
                                  "position_std_m": 0.01, "rotation_std_rad": ROT_STD}},
     })

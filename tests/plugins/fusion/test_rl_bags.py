@@ -9,6 +9,7 @@ import importlib.util
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -57,5 +58,34 @@ def test_husky_with_gps_follows_the_fixes(shared_data: Callable[[str], Path], co
     assert r.n_fixes > 970
     assert r.rmse_raw_m < rmse_m, r
     assert abs(r.yaw_deg) < 3.0, r  # the filter's heading agrees with the GPS track's
-    assert r.counters.get("gps_fix_rejected", 0) == 0 and r.counters["gps_fix_accepted"] >= r.n_fixes
-    assert r.start_delay_s < 5.0  # gps_track waits for 2 m of GPS track
+    assert r.counters.get("gps_fix_rejected", 0) == 0
+    # every fix is fused once the track has given the heading (before it, the IMU alone publishes)
+    assert r.counters["gps_fix_accepted"] + r.counters["gps_track_fixes"] >= r.n_fixes
+    assert r.counters["heading_found"] == 1
+    assert r.start_delay_s < 0.5  # output from the IMU from the start (it was 3.35 s: 2 m of GPS track)
+
+
+def test_husky_gps_odom_output_never_jumps(shared_data: Callable[[str], Path], tmp_path: Path) -> None:
+    """Before the GPS heading is known the IMU alone publishes; when the heading comes the map output
+    jumps once and the odom output (predictions only) does not."""
+    import yaml
+
+    doc = yaml.safe_load((CONFIGS / "gps_imu.yaml").read_text())
+    doc["nodes"]["fusion"]["outputs"] = {"map": "fused_map", "odom": "fused_odom"}
+    doc["output"]["trajectory"] = "fused_odom"
+    cfg = tmp_path / "gps_imu_odom.yaml"
+    cfg.write_text(yaml.safe_dump(doc))
+    bag = shared_data("robot_localization_bags") / "test1.bag"
+    odom = run_pipeline(cfg, str(bag), None, keep_poses=True)
+    mapped = run_pipeline(CONFIGS / "gps_imu.yaml", str(bag), None, keep_poses=True)
+    assert odom.summary["nodes"]["fusion"]["counters"]["heading_found"] == 1
+
+    def speeds(poses: list[Any]) -> np.ndarray:
+        p = np.array([q.p_m for q in poses])
+        t = np.array([q.t_ns for q in poses]) * 1e-9
+        return np.linalg.norm(np.diff(p, axis=0), axis=1) / np.diff(t)
+
+    # the Husky drives at up to 1.9 m/s (measured from the odom output, and the same without before_track):
+    # an apparent speed over 2.5 m/s between two poses is a jump
+    assert float(speeds(odom.poses).max()) < 2.5, speeds(odom.poses).max()
+    assert float(speeds(mapped.poses).max()) > 5.0  # the map output takes the GPS heading and position once
