@@ -2,16 +2,19 @@
 # so that the scale is metric.  Run (a simulated room walk, camera frames ray cast on the fly):
 #   fusionkit run configs/helmet_vio.yaml --input "synthetic:room?pattern=square_cw" --output runs/helmet_vio
 #   fusionkit eval --est runs/helmet_vio --align se3
+# or on a recorded EuRoC folder (e.g. one written by `fusionkit simulate --pattern circle_in -o runs/sim/c`):
+#   fusionkit run configs/helmet_vio.yaml --input runs/sim/c --output runs/helmet_vio_c
 # Status: runs end to end; the figures measured so far are in the issue-8 closing note (the issue's
 # 3 cm target is not met yet).
 name: helmet_vio                       # a name for reports and run.json
 description: ORB tracker + IMU through fusion_ekf (metric scale from the IMU) on the simulated helmet
 input:
-  reader: synthetic                    # synthetic:room / synthetic:trail: the simulated helmet rig
+  reader: auto                         # from the input's shape: synthetic:room / synthetic:trail (the simulated
+                                       # helmet rig, on the fly) or a EuRoC folder (mav0/imu0, mav0/cam0)
   streams:
-    imu: {type: imu}                   # 200 Hz IMU, frame imu0
+    imu: {type: imu, source: [imu, imu0]}  # 200 Hz IMU, frame imu0: stream imu (simulated) or imu0 (EuRoC)
     cam0: {type: camera}               # 20 Hz 752x480 grey frames, frame cam0 (EuRoC cam0 calibration)
-  frames: [imu0, cam0]                 # the simulated rig's calibration provides both frames
+  frames: [imu0, cam0]                 # the recording's calibration provides both frames
 frames: []                             # base_link -> imu0 and base_link -> cam0 come from the recording
 nodes:
   tracker:

@@ -77,7 +77,7 @@ def _check_streams(graph: Graph, reader: RecordingReader, source: str) -> dict[s
     offered = reader.streams()
     mapping: dict[str, str] = {}
     for sname, decl in graph.config.input.streams.items():
-        src = decl.source or sname
+        src = decl.source_in(offered, sname)
         info = offered.get(src)
         if info is None:
             known = ", ".join(sorted(offered)) or "none"

@@ -63,10 +63,20 @@ class StrictModel(BaseModel):
 
 class StreamDecl(StrictModel):
     type: str = Field(description="Stream type name: imu, camera, gps, laser, pose, twist, step, control, ...")
-    source: str | None = Field(None, description="The recording's stream (topic, sensor folder) it comes from; "
-                                                 "default: the same name")
+    source: str | list[str] | None = Field(None, description="The recording's stream (topic, sensor folder) it "
+                                           "comes from, or a list: the first of them the recording has (one "
+                                           "pipeline for several readers); default: the same name")
     allow_truth: bool = Field(False, description="Experiments only: let nodes see a ground-truth stream "
                                                  "(as the 2016 study injected mocap)")
+
+    def source_in(self, offered: Any, name: str) -> str:
+        """The recording stream this declaration takes from ``offered`` (names a recording has): ``source``,
+        the first of its list that is offered (else its first), or ``name``."""
+        if not self.source:
+            return name
+        if isinstance(self.source, str):
+            return self.source
+        return next((s for s in self.source if s in offered), self.source[0])
 
 
 class InputConfig(StrictModel):

@@ -129,8 +129,8 @@ def sweep(config: PipelineConfig | str | Path, source: str, stream: str, keeps: 
     if stream not in cfg.input.streams:
         raise InputError(f"sweep: the pipeline has no input stream {stream!r} "
                          f"(it has: {', '.join(cfg.input.streams) or 'none'})")
-    src_stream = cfg.input.streams[stream].source or stream
     probe = open_reader(source, cfg, base_reg)
+    src_stream = cfg.input.streams[stream].source_in(probe.streams(), stream)
     reader_cls = type(probe)
     probe.close()
     if truth is None:
