@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_pipeline.py [--seconds 20] [--pattern circle_in]
         [--blas-threads 1] [--mapping config|inline|thread] [--mapping-lag K] [--opencv-threads N]
-        [--no-profile] [--per-thread]
+        [--no-profile] [--per-thread] [--set NODE.PARAM=VALUE ...]
 
 Data: a simulated helmet walk (``fusionkit simulate --pattern P --seconds S``: a EuRoC folder, 20 Hz
 752 x 480 grey frames, 200 Hz IMU), written once under ``runs/bench_pipeline/`` and read back by later
@@ -67,8 +67,9 @@ def recording(pattern: str, seconds: float) -> Path:
     return rec
 
 
-def pipeline_config(mapping: str, lag: int | None) -> tuple[Path, int]:
-    """``configs/helmet_vio.yaml`` reading a EuRoC folder (and the tracker's ``n_features``)."""
+def pipeline_config(mapping: str, lag: int | None, sets: Sequence[str] = ()) -> tuple[Path, int]:
+    """``configs/helmet_vio.yaml`` reading a EuRoC folder (and the tracker's ``n_features``); ``sets``
+    are ``node.param=value`` overrides (value in YAML: ``tracker.ba_window=6``)."""
     cfg = yaml.safe_load((ROOT / "configs" / "helmet_vio.yaml").read_text(encoding="utf-8"))
     cfg["input"] = {"reader": "euroc",
                     "streams": {"imu": {"type": "imu", "source": "imu0"},
@@ -81,6 +82,17 @@ def pipeline_config(mapping: str, lag: int | None) -> tuple[Path, int]:
     if lag is not None:
         params["mapping_max_lag_keyframes"] = lag
         tag += f"lag{lag}"
+    for item in sets:
+        key, sep, value = item.partition("=")
+        node, _, param = key.partition(".")
+        if not sep or not param or node not in cfg["nodes"]:
+            raise SystemExit(f"--set {item!r}: expected NODE.PARAM=VALUE with NODE one of {sorted(cfg['nodes'])}")
+        target = cfg["nodes"][node].setdefault("params", {})
+        *parents, leaf = param.split(".")
+        for k in parents:
+            target = target.setdefault(k, {})
+        target[leaf] = yaml.safe_load(value)
+        tag += "-" + "".join(c if c.isalnum() else "_" for c in f"{param}{value}")
     path = OUT / f"helmet_vio_euroc_{tag}.yaml"
     path.write_text(yaml.safe_dump(cfg, sort_keys=False), encoding="utf-8")
     return path, int(params.get("n_features", 1000))
@@ -107,6 +119,8 @@ def main() -> None:
     ap.add_argument("--mapping-lag", type=int, default=None,
                     help="the tracker's mapping_max_lag_keyframes (thread mode: 0 = a new keyframe waits for the "
                          "back end; default: as configured)")
+    ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
+                    help="override a node parameter of the copy (repeatable), e.g. tracker.keyframe_min_frames=4")
     ap.add_argument("--opencv-threads", type=int, default=None,
                     help="OPENCV_FOR_THREADS_NUM for the pipeline and cv2.setNumThreads for the baseline "
                          "(default: OpenCV's own)")
@@ -121,7 +135,7 @@ def main() -> None:
     if args.opencv_threads is not None:
         cv2.setNumThreads(args.opencv_threads)
     rec = recording(args.pattern, args.seconds)
-    cfg_path, n_features = pipeline_config(args.mapping, args.mapping_lag)
+    cfg_path, n_features = pipeline_config(args.mapping, args.mapping_lag, args.set)
     pngs = sorted((rec / "mav0" / "cam0" / "data").glob("*.png"))
     w0, c0 = time.perf_counter(), time.process_time()
     images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in pngs]
@@ -131,7 +145,7 @@ def main() -> None:
     h, w = images[0].shape[:2]  # type: ignore[union-attr]
 
     base = [bare_orb(images, n_features)]
-    run_dir = OUT / f"run_{args.pattern}_{args.seconds:g}s_{cfg_path.stem.rpartition('_')[2]}"
+    run_dir = OUT / f"run_{args.pattern}_{args.seconds:g}s_{cfg_path.stem.removeprefix('helmet_vio_euroc_')}"
     cmd = [*FUSIONKIT, "run", str(cfg_path), "--input", str(rec), "--output", str(run_dir), "-q",
            "--blas-threads", str(args.blas_threads)]
     if not args.no_profile:
