@@ -72,6 +72,10 @@ class HectorConfig(StrictModel):
                                         "node by Hector's motion: a motion filter for dense logs), metres; 0: "
                                         "every scan is a node")
     loop_node_angle_rad: float = Field(0.2, ge=0, description="... or turned this much, radians")
+    loop_node_max_change: float = Field(0.1, ge=0, le=1, description="... or its ranges, bearing by bearing, "
+                                        "differ from the node's scan (moved by the front end's motion) by more "
+                                        "than 0.15 m or 2 % on more than this fraction of bearings (the front "
+                                        "end slipped along a corridor), 0..1; 1: the front end's motion alone")
     loop_submap_scans: int = Field(10, ge=1, le=200, description="Scans in the graph front end's local submap")
     loop_free_space_weight: float = Field(0.0, ge=0, description="Graph front end: score (0..1) lost per unit "
                                           "fraction of submap points the scan sees through (free-space "

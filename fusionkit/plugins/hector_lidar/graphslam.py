@@ -46,7 +46,7 @@ from fusionkit.plugins.hector_lidar.submap import (
     translation_conditioning,
 )
 
-__all__ = ["GraphSlam", "GraphSlamConfig", "free_space_violations"]
+__all__ = ["GraphSlam", "GraphSlamConfig", "free_space_violations", "range_change"]
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +68,8 @@ class GraphSlamConfig:
     max_points: int = 400
     node_distance_m: float = 0.0
     node_angle_rad: float = 0.2
+    node_max_change: float = 0.1  # ... and only while at most this fraction of its bearings changed range
+    node_change_m: float = 0.15  # a bearing's range changed: by more than this (or 2 %), metres
     odo_sigma_m: float = 0.05
     odo_sigma_rad: float = 0.02
     odo_robust_c: float = 3.0
@@ -132,6 +134,31 @@ def free_space_violations(world: FloatArray, pts: FloatArray, xi: FloatArray, ma
     seen = gap < np.radians(1.5)
     through = seen & (r < np.minimum(rng[j], rng[j - 1]) - margin) & (r > 0.2)
     return float(through.sum()) / max(int(seen.sum()), 1)
+
+
+def _ranges_by_bearing(pts: FloatArray, bins: int = 360) -> FloatArray:
+    """The nearest return per 1-degree bearing bin (inf where none), metres."""
+    a = np.arctan2(pts[:, 1], pts[:, 0])
+    k = ((a + np.pi) / (2.0 * np.pi) * bins).astype(np.intp) % bins
+    out = np.full(bins, np.inf)
+    np.minimum.at(out, k, np.hypot(pts[:, 0], pts[:, 1]))
+    return out
+
+
+def range_change(node_pts: FloatArray, pts: FloatArray, rel: FloatArray, tol_m: float) -> float:
+    """Fraction of bearings (seen by both) where scan ``pts``, moved by ``rel`` into the frame of the scan
+    ``node_pts``, sees a range different from it by more than ``tol_m`` (or 2 %).
+
+    Small when the scanner truly stayed put (or ``rel`` is right); large when it moved and ``rel`` says
+    it did not, as after a scan matcher slipped along a corridor: the side walls look the same, doors
+    and the corridor's end do not.
+    """
+    a = _ranges_by_bearing(node_pts)
+    b = _ranges_by_bearing(transform_points(rel, pts))
+    ok = np.isfinite(a) & np.isfinite(b)
+    if not ok.any():
+        return 1.0
+    return float(np.mean(np.abs(a[ok] - b[ok]) > np.maximum(tol_m, 0.02 * a[ok])))
 
 
 def _pose_matrix(xi: FloatArray) -> FloatArray:
@@ -230,8 +257,10 @@ class GraphSlam:
 
         :param front_pose: the pose another front end (Hector) gave the scan.  With ``node_distance_m``
             > 0, a scan that moved less than that (and turned less than ``node_angle_rad``) from the last
-            graph node by this front end's motion is not a node: it follows the node by that motion
-            (a motion filter, for dense logs).
+            graph node by this front end's motion, and whose ranges agree with the node's scan bearing
+            by bearing (:func:`range_change` at most ``node_max_change``: the front end's "I did not
+            move" is not trusted alone, it is what a corridor slip looks like), is not a node: it
+            follows the node by that motion (a motion filter, for dense logs).
         """
         c = self.c
         pts = np.asarray(pts, dtype=np.float64)
@@ -240,7 +269,8 @@ class GraphSlam:
         i = len(self.poses)
         if front_pose is not None and i > 0 and self._front_at_node is not None and c.node_distance_m > 0:
             rel = relative(self._front_at_node, np.asarray(front_pose, dtype=np.float64))
-            if np.hypot(rel[0], rel[1]) < c.node_distance_m and abs(rel[2]) < c.node_angle_rad:
+            if (np.hypot(rel[0], rel[1]) < c.node_distance_m and abs(rel[2]) < c.node_angle_rad
+                    and range_change(self.pts[-1], pts, rel, c.node_change_m) <= c.node_max_change):
                 self._scans.append((i - 1, rel))
                 return compose(self.poses[-1], rel)
         self._front_at_node = None if front_pose is None else np.asarray(front_pose, dtype=np.float64).copy()

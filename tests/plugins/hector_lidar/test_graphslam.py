@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fusionkit.plugins.hector_lidar.graphslam import GraphSlam, GraphSlamConfig, free_space_violations
+from fusionkit.plugins.hector_lidar.graphslam import GraphSlam, GraphSlamConfig, free_space_violations, range_change
 from fusionkit.plugins.hector_lidar.matcher import transform_points
 from fusionkit.plugins.hector_lidar.posegraph import optimize_pose_graph
 from fusionkit.plugins.hector_lidar.slam import compose, relative
@@ -106,3 +106,21 @@ def test_an_aliased_corridor_is_not_taken_as_a_loop() -> None:
     assert g.loop_tries > 0
     assert g.loops == 0
     assert g.rejected_aliased == g.loop_tries
+
+
+def test_the_motion_filter_does_not_trust_a_front_end_that_says_it_did_not_move() -> None:
+    xi = np.array([0.0, 0.0, 0.3])
+    here = scan_points(xi, n_beams=181, noise=0.01, seed=1)
+    again = scan_points(xi, n_beams=181, noise=0.01, seed=2)
+    moved = scan_points(compose(xi, np.array([1.0, 0.0, 0.0])), n_beams=181, noise=0.01, seed=3)
+    assert range_change(here, again, np.zeros(3), 0.15) < 0.05  # stood still: the same ranges
+    assert range_change(here, moved, np.zeros(3), 0.15) > 0.3  # moved 1 m, "did not move" is wrong
+    assert range_change(here, moved, np.array([1.0, 0.0, 0.0]), 0.15) < 0.1  # ... the right motion fits
+    cfg = GraphSlamConfig(node_distance_m=0.3, loop_closure=False)
+    g = GraphSlam(cfg, initial_pose=xi)
+    g.add(here, front_pose=xi)
+    g.add(again, front_pose=xi)  # stood still by both: follows node 0
+    assert len(g.poses) == 1
+    g.add(moved, front_pose=xi)  # the front end says "still here", the ranges say otherwise: a node
+    assert len(g.poses) == 2
+    assert g.node_scans == [0, 2]
