@@ -82,6 +82,19 @@ class OrbTrackerConfig(StrictModel):
     ba_window: int = Field(12, ge=2, description="Keyframes optimized by local bundle adjustment")
     ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
     triangulation_neighbours: int = Field(12, ge=1, description="Covisible keyframes searched for new map points")
+    triangulation_min_parallax_deg: float = Field(
+        1.146, gt=0, le=30, description="Least angle between the two viewing rays of a new map point, degrees "
+                                        "(1.146 = ORB-SLAM's cos 0.9998)")
+    triangulation_widest_first: bool = Field(
+        False, description="Search the neighbours with the widest baseline first, so a keypoint is "
+                           "triangulated from the best-conditioned pair (else: most covisible first)")
+    fast_turn_rad_s: float | None = Field(
+        None, gt=0, description="Keyframes taken while the camera turns faster than this (motion model) "
+                                "create no new map points and are not used to triangulate others' "
+                                "points, rad/s; None = no limit")
+    fast_turn_new_points: bool = Field(
+        False, description="With `fast_turn_rad_s`: keyframes in a fast turn still create points, but only "
+                           "with partners taken outside fast turns")
     keyframe_culling: bool = Field(False, description="Take out keyframes whose map points are at least "
                                                       "`keyframe_culling_ratio` seen by 3 other keyframes at a "
                                                       "similar scale (ORB-SLAM's rule).  Off by default: with it "
@@ -101,6 +114,10 @@ class OrbTrackerConfig(StrictModel):
                                                                   "(count)")
     loop_min_matches: int = Field(40, ge=10, description="Map point matches a Sim3-verified loop needs, "
                                                          "counted by projection of the loop's neighbourhood")
+    loop_global_ba_iterations: int = Field(0, ge=0, le=100, description="Levenberg-Marquardt iterations of a "
+                                                                   "global bundle adjustment (every keyframe "
+                                                                   "and point) after each loop correction, "
+                                                                   "as ORB-SLAM runs one; 0 = none (count)")
     # --- map storage
     mode: Literal["slam", "localization"] = Field(
         "slam", description="'slam': build the map; 'localization': track and relocalize against the map "

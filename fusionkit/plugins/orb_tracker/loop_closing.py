@@ -69,7 +69,7 @@ class LoopCloser:
                  min_consistency: int = 3, min_inliers: int = 20, min_matches: int = 40,
                  exclude_recent_s: float = 3.0, covis_edge_min: int = 100, pgo_iterations: int = 20,
                  scale_factor: float = 1.2, min_depth_spread: float = 0.04, max_drift: float = 0.1,
-                 stats: dict[str, int] | None = None,
+                 global_ba_iterations: int = 0, stats: dict[str, int] | None = None,
                  record: Callable[[str, float, float], None] | None = None,
                  queued: Callable[[], list[Keyframe]] | None = None) -> None:
         self.map = smap
@@ -85,6 +85,7 @@ class LoopCloser:
         self.log_scale = float(np.log(scale_factor))
         self.min_depth_spread = min_depth_spread
         self.max_drift = max_drift
+        self.global_ba_iterations = global_ba_iterations
         self.stats = stats if stats is not None else {}
         self._record = record
         self._queued = queued
@@ -370,6 +371,8 @@ class LoopCloser:
             shift = S_meas[node[last.id]].inverse() @ S_opt[node[last.id]]
             for q in self._queued() if self._queued is not None else []:
                 self._repose(q, shift)
+        if self.global_ba_iterations > 0:
+            self._global_ba()
         self.loop_edges.extend(loop_links)
         self.last_loop_kf = kf.id
         self.loops.append((kf.id, loop_kf.id, kf.t_ns))
@@ -377,6 +380,27 @@ class LoopCloser:
         log.info("loop closed: keyframe %d (t=%.2f s) with keyframe %d (t=%.2f s), Sim3 scale %.3f, %d edges, "
                  "%d points fused", kf.id, kf.t_ns / 1e9, loop_kf.id, loop_kf.t_ns / 1e9,
                  S_cw.s, len(edges), fused)
+
+    def _global_ba(self) -> None:
+        """Full BA on the corrected map; keyframes queued meanwhile follow the newest optimised one."""
+        from fusionkit.plugins.orb_tracker.global_ba import global_bundle_adjust
+
+        with self.map.lock:
+            kfs = self.map.good_keyframes()
+            if not kfs:
+                return
+            last = max(kfs, key=lambda k: k.id)
+            before = sim3_from_se3(last.T_c_w)
+        t0 = time.perf_counter()
+        removed = global_bundle_adjust(self.map, self.camera, self.level_sigma2,
+                                       iterations=self.global_ba_iterations)
+        self._timed("global_ba", t0)
+        self._count("global_ba")
+        self._count("global_ba_removed_obs", removed)
+        with self.map.lock:
+            shift = before.inverse() @ sim3_from_se3(last.T_c_w)
+            for q in self._queued() if self._queued is not None else []:
+                self._repose(q, shift)
 
     def _fuse_into(self, k: Keyframe, loop_pids: NDArray[np.int64]) -> int:
         smap = self.map
@@ -416,7 +440,7 @@ class LoopCloser:
 
 def attach_back_end(mapper: Any, smap: SlamMap, camera: CameraModel, level_sigma2: Arr,
                     db: KeyframeDatabase | None, *, culling: bool, culling_ratio: float, loop_closing: bool,
-                    min_consistency: int = 3, min_matches: int = 40,
+                    min_consistency: int = 3, min_matches: int = 40, global_ba_iterations: int = 0,
                     record: Callable[[str, float, float], None] | None = None) -> LoopCloser | None:
     """Add keyframe culling and place recognition / loop closing to a local mapper's per-keyframe steps.
 
@@ -440,6 +464,7 @@ def attach_back_end(mapper: Any, smap: SlamMap, camera: CameraModel, level_sigma
         mapper.after_keyframe.append(("place_recognition", add))
         return None
     closer = LoopCloser(smap, camera, level_sigma2, db, min_consistency=min_consistency, min_matches=min_matches,
-                        stats=stats, record=record, queued=mapper.queued)
+                        global_ba_iterations=global_ba_iterations, stats=stats, record=record,
+                        queued=mapper.queued)
     mapper.after_keyframe.append(("loop_closing", closer.process))
     return closer

@@ -29,9 +29,9 @@ Arr = NDArray[np.float64]
 
 def bundle_adjust(smap: SlamMap, camera: CameraModel, level_sigma2: Arr, opt: list[Keyframe],
                   *, fix_first: bool = False, max_nfev: int = 15,
-                  should_stop: Callable[[], bool] | None = None) -> int:
+                  should_stop: Callable[[], bool] | None = None, remove_outliers: bool = True) -> int:
     """Local BA over the keyframes ``opt`` and all their points; keyframes that only see those
-    points are held fixed.  Bad observations (chi2 > 5.991) are removed afterwards.
+    points are held fixed.  Bad observations (chi2 > 5.991) are removed afterwards (``remove_outliers``).
     Returns the number of observations removed.
     """
     with smap.lock:
@@ -87,7 +87,7 @@ def bundle_adjust(smap: SlamMap, camera: CameraModel, level_sigma2: Arr, opt: li
         alive = smap.valid[pids_all]
         smap.pos[pids_all[alive]] = new_pts[alive]
         removed = 0
-        for k in np.flatnonzero(~ok).tolist():
+        for k in (np.flatnonzero(~ok).tolist() if remove_outliers else []):
             pid = int(pids_all[opt_pt[k]])
             if smap.valid[pid]:
                 smap.erase_observation(pid, kf_list[okf[k]].id)
@@ -99,7 +99,9 @@ class LocalMapper:
     """The back end: takes keyframes from tracking and grows and refines the map around them."""
 
     def __init__(self, smap: SlamMap, camera: CameraModel, level_sigma2: Arr, *, ba_window: int = 8,
-                 neighbours: int = 6, ba_nfev: int = 15,
+                 neighbours: int = 6, ba_nfev: int = 15, min_parallax_deg: float = 1.146,
+                 widest_first: bool = False, fast_turn_rad_s: float | None = None,
+                 fast_turn_new_points: bool = False,
                  record: Callable[[str, float, float], None] | None = None) -> None:
         self.map = smap
         self.camera = camera
@@ -107,10 +109,16 @@ class LocalMapper:
         self.ba_window = ba_window
         self.neighbours = neighbours
         self.ba_nfev = ba_nfev
+        self.cos_min_parallax = float(np.cos(np.radians(min_parallax_deg)))
+        self.widest_first = widest_first
+        self.fast_turn_rad_s = fast_turn_rad_s
+        self.fast_turn_new_points = fast_turn_new_points
         self._record = record
         self._queue: queue.Queue[Keyframe | None] = queue.Queue()
         self._thread: threading.Thread | None = None
         self._busy = threading.Event()
+        self._points_ready = threading.Condition()
+        self._points_ready_id = -1  # newest keyframe whose new map points exist (triangulated, fused)
         self._abort = threading.Event()
         self.recent_points: list[int] = []
         self.error: BaseException | None = None
@@ -162,6 +170,24 @@ class LocalMapper:
             time.sleep(0.002)
         return True
 
+    def new_points_ready(self, kf_id: int) -> bool:
+        """Whether keyframe ``kf_id`` has been mapped up to its new points (triangulated and fused)."""
+        return self._points_ready_id >= kf_id
+
+    def wait_new_points(self, kf_id: int, timeout_s: float) -> bool:
+        """Block until keyframe ``kf_id`` has its new map points (or the thread stopped); False on timeout.
+
+        Tracking calls this before it searches the local map of the frames after a keyframe, so that
+        what it finds does not depend on how far a slow back end has got."""
+        deadline = time.monotonic() + timeout_s
+        with self._points_ready:
+            while self._points_ready_id < kf_id:
+                left = deadline - time.monotonic()
+                if left <= 0 or self._thread is None or not self._thread.is_alive() or self.error is not None:
+                    return self._points_ready_id >= kf_id
+                self._points_ready.wait(min(left, 0.05))
+        return True
+
     def process_pending(self) -> None:
         """Inline mode: handle every queued keyframe now."""
         while not self._queue.empty():
@@ -205,6 +231,9 @@ class LocalMapper:
         self._timed("map_point_culling", lambda: self._cull_points(kf))
         self._timed("create_new_map_points", lambda: self._triangulate(kf))
         self._timed("fuse_neighbours", lambda: self._fuse(kf))
+        with self._points_ready:
+            self._points_ready_id = max(self._points_ready_id, kf.id)
+            self._points_ready.notify_all()
         if self._queue.empty():
             self._timed("local_ba", lambda: self._local_ba(kf))
         for name, step in self.after_keyframe:
@@ -236,11 +265,19 @@ class LocalMapper:
     def _triangulate(self, kf: Keyframe) -> None:
         smap = self.map
         K = self.camera.K
+        fast = self.fast_turn_rad_s
+        if fast is not None and kf.turn_rate_rad_s > fast and not self.fast_turn_new_points:
+            self.stats["fast_turn_keyframes"] = self.stats.get("fast_turn_keyframes", 0) + 1
+            return
         with smap.lock:
             neigh = smap.covisible(kf, self.neighbours)
             depth = smap.median_depth(kf)
         Rwc1 = kf.T_c_w[:3, :3].T
         c1 = kf.centre_w
+        if fast is not None:
+            neigh = [o for o in neigh if o.turn_rate_rad_s <= fast]
+        if self.widest_first:  # the widest baselines claim the keypoints first: better-conditioned depths
+            neigh.sort(key=lambda o: -float(np.linalg.norm(o.centre_w - c1)))
         created = 0
         for other in neigh:
             c2 = other.centre_w
@@ -285,10 +322,10 @@ class LocalMapper:
             s2 = self.level_sigma2[np.minimum(other.feats.octave[i2], len(self.level_sigma2) - 1)]
             e1 = ((uv1 - kf.feats.un[i1]) ** 2).sum(1) / s1
             e2 = ((uv2 - other.feats.un[i2]) ** 2).sum(1) / s2
-            good = (cosp < 0.9998) & (z1 > 0) & (z2 > 0) & (e1 < CHI2_2DOF) & (e2 < CHI2_2DOF)
+            good = (cosp < self.cos_min_parallax) & (z1 > 0) & (z2 > 0) & (e1 < CHI2_2DOF) & (e2 < CHI2_2DOF)
             good &= np.all(np.isfinite(X), axis=1)
             log.debug("kf %d-%d: free %d/%d mask %d matches %d cos %d z %d e %d good %d", kf.id, other.id,
-                      len(free1), len(free2), int(mask.sum()), len(qi), int((cosp < 0.9998).sum()),
+                      len(free1), len(free2), int(mask.sum()), len(qi), int((cosp < self.cos_min_parallax).sum()),
                       int(((z1 > 0) & (z2 > 0)).sum()), int(((e1 < CHI2_2DOF) & (e2 < CHI2_2DOF)).sum()),
                       int(good.sum()))
             if not good.any():

@@ -45,6 +45,10 @@ Arr = NDArray[np.float64]
 
 INITIALIZING, OK, LOST = "initializing", "ok", "lost"
 
+#: Longest wait (seconds) of a frame's local-map search for the new map points of the keyframe that
+#: tracking inserted last (thread mapping): bounds a stalled back end, never reached by a working one.
+NEW_POINTS_WAIT_S = 5.0
+
 
 @dataclass
 class Frame:
@@ -94,13 +98,16 @@ class Tracker:
         self.map = smap if smap is not None else SlamMap()
         self.mapper = LocalMapper(self.map, self.camera, self.sigma2, ba_window=self.cfg.ba_window,
                                   neighbours=self.cfg.triangulation_neighbours, ba_nfev=self.cfg.ba_iterations,
-                                  record=self._record)
+                                  min_parallax_deg=self.cfg.triangulation_min_parallax_deg,
+                                  widest_first=self.cfg.triangulation_widest_first,
+                                  fast_turn_rad_s=self.cfg.fast_turn_rad_s,
+                                  fast_turn_new_points=self.cfg.fast_turn_new_points, record=self._record)
         self.db = KeyframeDatabase(self.vocabulary) if self.vocabulary is not None else None
         self.loop_closer: LoopCloser | None = attach_back_end(
             self.mapper, self.map, self.camera, self.sigma2, self.db, culling=self.cfg.keyframe_culling,
             culling_ratio=self.cfg.keyframe_culling_ratio, loop_closing=self.cfg.loop_closing,
             min_consistency=self.cfg.loop_min_consistency, min_matches=self.cfg.loop_min_matches,
-            record=self._record)
+            global_ba_iterations=self.cfg.loop_global_ba_iterations, record=self._record)
         if self.cfg.mapping == "thread":
             self.mapper.start()
         self.state = INITIALIZING if not self.map.keyframes else LOST
@@ -118,6 +125,7 @@ class Tracker:
         self.n_inliers = 0
         self.scale_samples: list[float] = []
         self.init_t_ns: tuple[int, int] | None = None  # times of the two keyframes the map started from
+        self._awaiting_points: int | None = None  # keyframe id whose new map points tracking waits for
 
     def use_map(self, smap: SlamMap) -> None:
         """Track against a stored map (``map_io.load_map``): the state is 'lost' until a relocalization."""
@@ -179,6 +187,8 @@ class Tracker:
             if self._need_keyframe(frame):
                 with self.task("keyframe_insertion"):
                     self._insert_keyframe(frame)
+                if self.ref_kf is not None and self.mapper.threaded:
+                    self._awaiting_points = self.ref_kf.id
             if self.ref_kf is not None:
                 frame.ref_kf = self.ref_kf
                 frame.T_rel = frame.T_c_w @ inv_se3(self.ref_kf.T_c_w)
@@ -319,9 +329,9 @@ class Tracker:
         if len(kp_idx) < min_inliers:
             return False
         with self.map.lock:
-            X = self.map.pos[pids].copy()
+            X = np.take(self.map.pos, pids, axis=0)  # np.take: a copy, several times faster than X[idx]
         isig2 = 1.0 / self.sigma2[np.minimum(frame.feats.octave[kp_idx], len(self.sigma2) - 1)]
-        T, inl = optimize_pose(frame.T_c_w, X, frame.feats.un[kp_idx], isig2, self.camera.K)
+        T, inl = optimize_pose(frame.T_c_w, X, np.take(frame.feats.un, kp_idx, axis=0), isig2, self.camera.K)
         log.debug("pose optimization: %d matches, %d inliers", len(kp_idx), int(inl.sum()))
         if inl.sum() < min_inliers:
             return False
@@ -337,14 +347,14 @@ class Tracker:
         sel = np.flatnonzero(last.point_ids >= 0)
         with self.map.lock:
             sel = sel[self.map.valid[last.point_ids[sel]]]
-            X = self.map.pos[last.point_ids[sel]].copy()
+            X = np.take(self.map.pos, last.point_ids[sel], axis=0)
         if len(sel) < 10:
             return False
         uv, z = project_points(frame.T_c_w, X, self.camera.K)
         octv = last.feats.octave[sel].astype(np.int64)
         for factor in (1.0, 2.0):
             radius = np.asarray(self.cfg.search_radius_px * factor * self.cfg.scale_factor ** octv, dtype=np.float64)
-            q, t = match_windowed(uv, last.feats.desc[sel], frame.feats, radius, oct_lo=octv - 1,
+            q, t = match_windowed(uv, np.take(last.feats.desc, sel, axis=0), frame.feats, radius, oct_lo=octv - 1,
                                   oct_hi=octv + 1, max_dist=TH_HIGH, ratio=np.inf)
             keep = z[q] > 0
             q, t = q[keep], t[keep]
@@ -385,20 +395,45 @@ class Tracker:
                 kfs.setdefault(kf.id, kf)
             if not kfs:
                 return np.zeros(0, dtype=np.int64)
-            pids = np.unique(np.concatenate([kf.point_ids[kf.point_ids >= 0] for kf in kfs.values()]))
-            return pids[smap.valid[pids]]
+            # the union of their points, in increasing id (a mask over the map: cheaper than np.unique)
+            member = np.zeros(smap.n + 1, dtype=bool)
+            for kf in kfs.values():
+                member[kf.point_ids] = True  # -1 (no point) marks the spare last entry
+            member[-1] = False
+            member[: smap.n] &= smap.valid[: smap.n]
+            return np.flatnonzero(member)
+
+    def _wait_for_new_points(self) -> None:
+        """Let the back end create the new points of the keyframe inserted last before the local map is
+        searched: with a slow (starved) mapping thread, the frames after a keyframe would otherwise be
+        tracked on a map without them, few points would be found, and the outcome (down to a lost frame)
+        would depend on timing.  Costs nothing when the mapper is ahead."""
+        kid = self._awaiting_points
+        if kid is None:
+            return
+        self._awaiting_points = None
+        if not self.mapper.threaded or self.mapper.new_points_ready(kid):
+            return
+        with self.task("wait_for_new_points"):
+            ready = self.mapper.wait_new_points(kid, NEW_POINTS_WAIT_S)
+        self._count("waited_for_new_points")
+        if not ready:
+            self._count("new_points_wait_timeouts")
+            log.warning("local mapping did not create the new points of keyframe %d within %.1f s", kid,
+                        NEW_POINTS_WAIT_S)
 
     def _track_local_map(self, frame: Frame, radius_scale: float = 1.0, min_inliers: int | None = None) -> bool:
         if len(frame.feats) < self.cfg.min_tracked:
             return False
+        self._wait_for_new_points()
         pids = self._local_points(frame)
         is_matched = np.zeros(self.map.n, dtype=bool)
         is_matched[frame.point_ids[frame.point_ids >= 0]] = True
         cand = pids[~is_matched[pids]]
         if len(cand):
             with self.map.lock:
-                X = self.map.pos[cand].copy()
-                desc = self.map.desc[cand].copy()
+                X = np.take(self.map.pos, cand, axis=0)
+                desc = np.take(self.map.desc, cand, axis=0)
                 ref_dist = self.map.ref_dist[cand].copy()
                 ref_oct = self.map.ref_octave[cand].copy()
             uv, z = project_points(frame.T_c_w, X, self.camera.K)
@@ -431,6 +466,11 @@ class Tracker:
 
     # ---- keyframes
     def _need_keyframe(self, frame: Frame) -> bool:
+        prev_t, self._prev_ok_t_ns = getattr(self, "_prev_ok_t_ns", None), frame.t_ns
+        self._turn_rate = 0.0  # the camera's rotation rate over the last tracked step, rad/s
+        if prev_t is not None and self.velocity is not None and frame.t_ns > prev_t:
+            c = (np.trace(self.velocity[:3, :3]) - 1.0) / 2.0
+            self._turn_rate = float(np.arccos(np.clip(c, -1.0, 1.0))) / ((frame.t_ns - prev_t) * 1e-9)
         if self.cfg.mode == "localization":  # the loaded map stays as it is
             return False
         if self.ref_kf is None:
@@ -451,7 +491,7 @@ class Tracker:
                 self.mapper.wait_idle()
             self._count("waited_for_mapping")
         kf = Keyframe(self.map.new_keyframe_id(), frame.t_ns, frame.T_c_w.copy(), frame.feats,
-                      frame.point_ids.copy())
+                      frame.point_ids.copy(), turn_rate_rad_s=getattr(self, "_turn_rate", 0.0))
         self.mapper.insert(kf)
         self.ref_kf = kf
         self.frames_since_kf = 0

@@ -178,3 +178,18 @@ def test_keyframe_culling_takes_out_redundant_keyframes() -> None:
         if kf.bad:
             assert not np.any(kf.point_ids >= 0)
             assert all(kf.id not in smap.obs[p] for p in range(smap.n) if smap.valid[p])
+
+
+def test_global_ba_after_the_loop_removes_what_the_pose_graph_leaves() -> None:
+    """The pose graph moves keyframes as rigid bodies; a global BA on the fused map (ORB-SLAM runs one
+    after each loop) then fits every keyframe and point to the observations (here exact up to 0.5 px)."""
+    smap, truth, _ = synthetic_loop()
+    before = _kf_ate(smap, truth)
+    closer = LoopCloser(smap, FakeCamera(), np.ones(8), KeyframeDatabase(default_vocabulary()),  # type: ignore[arg-type]
+                        global_ba_iterations=10)
+    for kf in sorted(smap.keyframes.values(), key=lambda k: k.id):
+        closer.process(kf)
+    after = _kf_ate(smap, truth)
+    assert closer.stats.get("global_ba", 0) == len(closer.loops) >= 1
+    # the pose graph alone leaves about 0.026 m here (test above: < 0.35 x 0.124 m)
+    assert after < 0.05 * before, (before, after)
