@@ -78,7 +78,14 @@ def main() -> None:
     ap.add_argument("--black", type=int, default=20, help="black frames in the second lap")
     ap.add_argument("--runs", nargs="+", default=["baseline", "loop", "black", "localization"])
     ap.add_argument("--culling", action="store_true", help="keyframe_culling: true in every run")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="orb_tracker settings for every run (YAML values), e.g. loop_global_ba_iterations=10")
     a = ap.parse_args()
+    import yaml
+
+    a.overrides = {k: yaml.safe_load(v) for k, v in (kv.split("=", 1) for kv in a.set)}
+    if a.overrides:
+        print(f"settings for every run: {a.overrides}")
     for pattern in a.patterns:
         bench_pattern(pattern, a)
 
@@ -127,8 +134,8 @@ def bench_pattern(pattern: str, a: argparse.Namespace) -> None:
                 print("localization: no saved map (run 'loop' first)")
                 continue
             lap1 = idx[: (ends[0] - a.start) if ends else len(idx) // 2]
-            poses, node, wall = run(w, lap1, set(), mode="localization", map_load=str(mapfile),
-                                    keyframe_culling=a.culling)
+            poses, node, wall = run(w, lap1, set(), **{**a.overrides, "mode": "localization",
+                                                       "map_load": str(mapfile), "keyframe_culling": a.culling})
             ok = [p for p in poses if p.status == "ok"]
             est = np.array([p.p_m for p in ok])
             ref = np.array([P[t_to_i[p.t_ns]] for p in ok])
@@ -140,7 +147,7 @@ def bench_pattern(pattern: str, a: argparse.Namespace) -> None:
                   f"keyframes {len(node.tracker.map.good_keyframes())} (map unchanged)  "
                   f"ATE {e_own:.3f} m (own Sim3), {e_map:.3f} m (SLAM run's alignment)  wall {wall:.0f} s")
             continue
-        params: dict[str, Any] = {"keyframe_culling": a.culling}
+        params: dict[str, Any] = {**a.overrides, "keyframe_culling": a.culling}
         bl: set[int] = set()
         if name == "baseline":
             params["loop_closing"] = False
@@ -167,6 +174,8 @@ def bench_pattern(pattern: str, a: argparse.Namespace) -> None:
                      f"{'never' if back is None else f'{back - first_lost - a.black} frames after them'}; "
                      f"relocalizations {tr.counters.get('relocalizations', 0)}, "
                      f"map resets {tr.counters.get('map_resets', 0)}")
+        if tr.mapper.stats.get("global_ba"):
+            loop_txt += f" (global BA {tr.mapper.stats['global_ba']}x)"
         print(f"{label:34s} ok {n_ok}/{len(idx)}  loops: {loop_txt}  online ATE {e:.3f} m  "
               f"keyframe ATE {ek:.3f} m ({n_kf} keyframes, {tr.mapper.stats.get('keyframes_culled', 0)} "
               f"culled)  wall {wall:.0f} s{extra}")

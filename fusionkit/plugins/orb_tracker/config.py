@@ -17,7 +17,9 @@ class CameraConfig(StrictModel):
                                "or 'fisheye' = Kannala-Brandt equidistant (k1 k2 k3 k4)")
     intrinsics: list[float] | None = Field(
         None, min_length=4, max_length=4,
-        description="fx, fy, cx, cy in pixels; None = not calibrated (the tracker warns and reports 'lost')")
+        description="fx, fy, cx, cy in pixels; None = the camera of the frames from the recording's "
+                    "calibration (EuRoC sensor.yaml, KITTI calib.txt, ...), and where it has none the "
+                    "tracker warns and reports 'lost'")
     distortion: list[float] = Field(
         default_factory=list, max_length=5,
         description="Distortion coefficients, dimensionless: radtan k1 k2 p1 p2 [k3], fisheye k1 k2 k3 k4; "
@@ -95,6 +97,10 @@ class OrbTrackerConfig(StrictModel):
     fast_turn_new_points: bool = Field(
         False, description="With `fast_turn_rad_s`: keyframes in a fast turn still create points, but only "
                            "with partners taken outside fast turns")
+    fast_turn_min_parallax_deg: float | None = Field(
+        None, gt=0, le=30, description="With `fast_turn_rad_s`: a keyframe taken in a fast turn may still be "
+                                       "the partner that triangulates a point with a new keyframe when the rays "
+                                       "meet at this angle or more, degrees; None = never")
     keyframe_culling: bool = Field(False, description="Take out keyframes whose map points are at least "
                                                       "`keyframe_culling_ratio` seen by 3 other keyframes at a "
                                                       "similar scale (ORB-SLAM's rule).  Off by default: with it "

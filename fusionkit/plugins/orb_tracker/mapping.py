@@ -101,7 +101,7 @@ class LocalMapper:
     def __init__(self, smap: SlamMap, camera: CameraModel, level_sigma2: Arr, *, ba_window: int = 8,
                  neighbours: int = 6, ba_nfev: int = 15, min_parallax_deg: float = 1.146,
                  widest_first: bool = False, fast_turn_rad_s: float | None = None,
-                 fast_turn_new_points: bool = False,
+                 fast_turn_new_points: bool = False, fast_turn_min_parallax_deg: float | None = None,
                  record: Callable[[str, float, float], None] | None = None) -> None:
         self.map = smap
         self.camera = camera
@@ -113,6 +113,8 @@ class LocalMapper:
         self.widest_first = widest_first
         self.fast_turn_rad_s = fast_turn_rad_s
         self.fast_turn_new_points = fast_turn_new_points
+        self.cos_turn_parallax = (None if fast_turn_min_parallax_deg is None
+                                  else float(np.cos(np.radians(fast_turn_min_parallax_deg))))
         self._record = record
         self._queue: queue.Queue[Keyframe | None] = queue.Queue()
         self._thread: threading.Thread | None = None
@@ -274,7 +276,7 @@ class LocalMapper:
             depth = smap.median_depth(kf)
         Rwc1 = kf.T_c_w[:3, :3].T
         c1 = kf.centre_w
-        if fast is not None:
+        if fast is not None and self.cos_turn_parallax is None:
             neigh = [o for o in neigh if o.turn_rate_rad_s <= fast]
         if self.widest_first:  # the widest baselines claim the keypoints first: better-conditioned depths
             neigh.sort(key=lambda o: -float(np.linalg.norm(o.centre_w - c1)))
@@ -322,7 +324,10 @@ class LocalMapper:
             s2 = self.level_sigma2[np.minimum(other.feats.octave[i2], len(self.level_sigma2) - 1)]
             e1 = ((uv1 - kf.feats.un[i1]) ** 2).sum(1) / s1
             e2 = ((uv2 - other.feats.un[i2]) ** 2).sum(1) / s2
-            good = (cosp < self.cos_min_parallax) & (z1 > 0) & (z2 > 0) & (e1 < CHI2_2DOF) & (e2 < CHI2_2DOF)
+            cos_min = self.cos_min_parallax
+            if fast is not None and other.turn_rate_rad_s > fast and self.cos_turn_parallax is not None:
+                cos_min = min(cos_min, self.cos_turn_parallax)  # the partner's pose is from a fast turn
+            good = (cosp < cos_min) & (z1 > 0) & (z2 > 0) & (e1 < CHI2_2DOF) & (e2 < CHI2_2DOF)
             good &= np.all(np.isfinite(X), axis=1)
             log.debug("kf %d-%d: free %d/%d mask %d matches %d cos %d z %d e %d good %d", kf.id, other.id,
                       len(free1), len(free2), int(mask.sum()), len(qi), int((cosp < self.cos_min_parallax).sum()),

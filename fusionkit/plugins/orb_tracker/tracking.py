@@ -101,7 +101,9 @@ class Tracker:
                                   min_parallax_deg=self.cfg.triangulation_min_parallax_deg,
                                   widest_first=self.cfg.triangulation_widest_first,
                                   fast_turn_rad_s=self.cfg.fast_turn_rad_s,
-                                  fast_turn_new_points=self.cfg.fast_turn_new_points, record=self._record)
+                                  fast_turn_new_points=self.cfg.fast_turn_new_points,
+                                  fast_turn_min_parallax_deg=self.cfg.fast_turn_min_parallax_deg,
+                                  record=self._record)
         self.db = KeyframeDatabase(self.vocabulary) if self.vocabulary is not None else None
         self.loop_closer: LoopCloser | None = attach_back_end(
             self.mapper, self.map, self.camera, self.sigma2, self.db, culling=self.cfg.keyframe_culling,
