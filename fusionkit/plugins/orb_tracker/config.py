@@ -97,6 +97,9 @@ class OrbTrackerConfig(StrictModel):
     fast_turn_new_points: bool = Field(
         False, description="With `fast_turn_rad_s`: keyframes in a fast turn still create points, but only "
                            "with partners taken outside fast turns")
+    fast_turn_keyframe_frames: int = Field(
+        1, ge=1, le=20, description="With `fast_turn_rad_s`: in a fast turn a new keyframe comes at the earliest "
+                                    "this many frames after the last one, unless tracking runs thin (frames)")
     fast_turn_min_parallax_deg: float | None = Field(
         None, gt=0, le=30, description="With `fast_turn_rad_s`: a keyframe taken in a fast turn may still be "
                                        "the partner that triangulates a point with a new keyframe when the rays "

@@ -479,6 +479,10 @@ class Tracker:
             return True
         if self.frames_since_kf < self.cfg.keyframe_min_frames:
             return False
+        fast = self.cfg.fast_turn_rad_s
+        if (fast is not None and self._turn_rate > fast and self.frames_since_kf < self.cfg.fast_turn_keyframe_frames
+                and self.n_inliers >= 2 * self.cfg.min_tracked):
+            return False  # in a fast turn: wider baselines between keyframes, unless tracking runs thin
         ref_tracked = self.map.tracked_points(self.ref_kf, 2)
         idle = self.mapper.idle() or not self.mapper.threaded or self.cfg.mapping_max_lag_keyframes == 0
         c1 = self.frames_since_kf >= self.cfg.keyframe_max_frames or idle
