@@ -26,8 +26,10 @@ largest tasks, per recording second, and the tracker's keyframe and mapping coun
 Task times are wall time: on a loaded machine they say where the time goes (shares), not how long.
 
 ``--per-thread`` runs the pipeline in this process instead (``runner.run_pipeline``, the engine of
-``fusionkit run``, with the same BLAS cap) and samples every thread's CPU time from /proc: the tracking
-(main) thread, the local mapping thread, and the native pools (OpenCV, BLAS).  It also prints a
+``fusionkit run``, with the same BLAS cap) and samples every thread's scheduler statistics from /proc
+(``schedstat``): time on a CPU, time waiting for a CPU (the machine's load) and the rest, blocked (the
+GIL, I/O, waiting for the other thread); for the tracking (main) thread, the local mapping thread and
+the native pools (OpenCV, BLAS).  It also prints a
 free-core bound, recording span / CPU of the busiest thread: the real-time factor two idle cores could
 give at best, with no GIL waits.
 """
@@ -44,6 +46,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -153,7 +156,7 @@ def main() -> None:
     env = dict(os.environ)
     if args.opencv_threads is not None:
         env["OPENCV_FOR_THREADS_NUM"] = str(args.opencv_threads)
-    threads: dict[str, float] = {}
+    threads: dict[str, ThreadTimes] = {}
     if args.per_thread:
         pipe_wall, pipe_cpu, threads = in_process(cfg_path, rec, run_dir, args.blas_threads, not args.no_profile)
     else:
@@ -179,10 +182,11 @@ def main() -> None:
             ("helmet pipeline (fusionkit run)", pipe_wall, pipe_cpu)]
     for name, wall, cpu in rows:
         print(f"{name:44s} {wall:8.2f} {cpu:8.2f} {cpu / span:12.3f} {span / wall:12.2f}")
-    for name, cpu in sorted(threads.items(), key=lambda kv: -kv[1]):
-        print(f"  thread {name:36s} {'':8s} {cpu:8.2f} {cpu / span:12.3f}")
+    for name, tt in sorted(threads.items(), key=lambda kv: -kv[1].cpu_s):
+        print(f"  thread {name:36s} {'':8s} {tt.cpu_s:8.2f} {tt.cpu_s / span:12.3f}   waiting for a CPU "
+              f"{tt.runqueue_s:6.2f} s, blocked {tt.blocked_s:6.2f} s (GIL, I/O, other threads)")
     if threads:
-        busiest = max(threads.values())
+        busiest = max(tt.cpu_s for tt in threads.values())
         print(f"free-core bound (recording span / CPU of the busiest thread; no GIL waits, no other load): "
               f"{span / busiest:.2f}x real time")
     print(f"pipeline / bare ORB: CPU {pipe_cpu / orb_cpu:.2f}x, wall {pipe_wall / orb_wall:.2f}x; "
@@ -199,10 +203,21 @@ def main() -> None:
         breakdown(run_dir / "profile.csv", span)
 
 
+@dataclass
+class ThreadTimes:
+    """One thread's (or one group's) seconds while the pipeline ran: on a CPU, waiting for one (the
+    machine's load), and neither (blocked: the GIL, I/O, waiting for another thread)."""
+
+    cpu_s: float = 0.0
+    runqueue_s: float = 0.0
+    blocked_s: float = 0.0
+
+
 def in_process(cfg_path: Path, rec: Path, run_dir: Path, blas_threads: int,
-               profile: bool) -> tuple[float, float, dict[str, float]]:
-    """``run_pipeline`` here (the engine of ``fusionkit run``), sampling each thread's CPU time from
-    ``/proc/self/task`` every 0.2 s: Python threads by name, the others (OpenCV's and BLAS's pools) as
+               profile: bool) -> tuple[float, float, dict[str, ThreadTimes]]:
+    """``run_pipeline`` here (the engine of ``fusionkit run``), sampling every 0.2 s each thread's
+    ``/proc/self/task/TID/schedstat``: time on a CPU, time runnable but waiting for a CPU; the rest of
+    its life it was blocked.  Python threads by name, the others (OpenCV's and BLAS's pools) as
     ``native``."""
     import threading
 
@@ -210,25 +225,27 @@ def in_process(cfg_path: Path, rec: Path, run_dir: Path, blas_threads: int,
 
     from fusionkit.runner import run_pipeline
 
-    tick = os.sysconf("SC_CLK_TCK")
-    last: dict[int, tuple[str, float]] = {}
-    first: dict[int, float] = {}  # each thread's CPU when first seen (the main thread's includes the baseline)
+    # tid -> name, (run ns, wait ns) when first and last seen, wall when first and last seen
+    seen: dict[int, list[Any]] = {}
     done = threading.Event()
 
     def sample() -> None:
         while True:
+            now = time.perf_counter()
             names = {t.native_id: t.name for t in threading.enumerate()}
             for task in Path("/proc/self/task").iterdir():
                 tid = int(task.name)
                 try:
-                    f = (task / "stat").read_text().rpartition(")")[2].split()
-                except OSError:
+                    run_ns, wait_ns = (int(v) for v in (task / "schedstat").read_text().split()[:2])
+                except (OSError, ValueError):
                     continue
-                cpu = (int(f[11]) + int(f[12])) / tick
-                prev = last.get(tid)
-                name = names.get(tid) or (prev[0] if prev else "native (OpenCV / BLAS pools)")
-                last[tid] = (name, cpu)
-                first.setdefault(tid, cpu if name in ("MainThread", "cpu_sampler") else 0.0)
+                entry = seen.get(tid)
+                if entry is None:
+                    name = names.get(tid) or "native (OpenCV / BLAS pools)"
+                    # threads already running count from now, threads born during the run from zero
+                    base = (run_ns, wait_ns) if name in ("MainThread", "cpu_sampler") else (0, 0)
+                    seen[tid] = entry = [name, base, (run_ns, wait_ns), now, now]
+                entry[2], entry[4] = (run_ns, wait_ns), now
             if done.wait(0.2):
                 return
 
@@ -240,9 +257,13 @@ def in_process(cfg_path: Path, rec: Path, run_dir: Path, blas_threads: int,
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     done.set()
     sampler.join()
-    out: dict[str, float] = {}
-    for tid, (name, t) in last.items():
-        out[name] = out.get(name, 0.0) + t - first[tid]
+    out: dict[str, ThreadTimes] = {}
+    for name, (r0, q0), (r1, q1), t_first, t_last in seen.values():
+        t = out.setdefault(name, ThreadTimes())
+        run, queued = (r1 - r0) / 1e9, (q1 - q0) / 1e9
+        t.cpu_s += run
+        t.runqueue_s += queued
+        t.blocked_s += max(0.0, (t_last - t_first) - run - queued)
     return wall, cpu, out
 
 
