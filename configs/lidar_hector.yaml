@@ -57,6 +57,8 @@ nodes:
       loop_result: checked             # trajectory_optimized.tum: the graph only if its map conflicts less
                                        # (end points where visits further along the path saw free space,
                                        # none of them truth) than the streamed poses' map; graph: always it
+      loop_odometry_information: hessian  # a step's translation information from its match's J^T J (weak
+                                       # along a corridor; isotropic: loop_odometry_sigma_m both ways)
       loop_node_distance_m: 0.0        # every scan a graph node (no motion filter; for dense logs such as
                                        # Freiburg 079, 0.3 m makes the graph ~3x smaller and faster)
       write_map: true                  # map.pgm / map.yaml / map.png in the run directory

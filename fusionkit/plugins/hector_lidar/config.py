@@ -114,7 +114,13 @@ class HectorConfig(StrictModel):
     loop_check_tolerance_m: float = Field(0.2, ge=0, description="Consistency check: an end point this close to "
                                           "a cell the other blocks hit does not conflict, metres")
     loop_odometry_sigma_m: float = Field(0.05, gt=0, description="Graph: std of a scan-to-submap match's "
-                                         "translation, metres")
+                                         "translation, metres (along its best-constrained direction with "
+                                         "loop_odometry_information hessian)")
+    loop_odometry_information: Literal["isotropic", "hessian"] = Field(
+        "hessian", description="Graph: a scan-to-submap step's translation information: isotropic "
+                               "(loop_odometry_sigma_m both ways) or shaped by the match's J^T J (hessian: a "
+                               "corridor match is weak along the corridor, by 1/sqrt(conditioning), at most 10x "
+                               "the sigma), so loops can correct a slip along it")
     loop_odometry_sigma_rad: float = Field(0.02, gt=0, description="Graph: std of its rotation, radians")
     loop_sigma_m: float = Field(0.05, gt=0, description="Graph: std of a loop match's translation, metres")
     loop_sigma_rad: float = Field(0.02, gt=0, description="Graph: std of a loop match's rotation, radians")

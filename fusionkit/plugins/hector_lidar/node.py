@@ -284,4 +284,4 @@ def graph_config(c: HectorConfig) -> GraphSlamConfig:
         loop_min_margin=c.loop_min_margin, loop_sigma_m=c.loop_sigma_m, loop_sigma_rad=c.loop_sigma_rad,
         loop_reject_sigma=c.loop_reject_sigma, final_pass=c.loop_final_pass,
         node_distance_m=c.loop_node_distance_m, node_angle_rad=c.loop_node_angle_rad,
-        node_max_change=c.loop_node_max_change)
+        node_max_change=c.loop_node_max_change, odo_information=c.loop_odometry_information)
