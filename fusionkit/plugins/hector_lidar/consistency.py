@@ -17,7 +17,14 @@ consistent with its own map; that says nothing about the whole run):
 * the result is the fraction of conflicting end points among those the other blocks observed.
 
 Lower is better.  It is used to choose, without any reference, between two trajectories of the same
-scans (the streamed Hector poses and the loop-closed graph): the one whose map conflicts less.  The
+scans (the streamed Hector poses and the loop-closed graph): the one whose map conflicts less.
+
+Limits, measured on the CARMEN logs: it leans towards a scan-to-map matcher's own poses (Hector aligns
+every scan to one global map, which is what the check rewards).  On MIT CSAIL even the reference
+poses score worse than Hector's (0.0345 against 0.0329), so a graph with half Hector's error there
+(0.144 m against 0.274 m ATE) is not recognised and the streamed poses are kept; on the first 200
+Intel scans likewise (graph 0.251 m, streamed 0.803 m).  Where it chose, it never chose a trajectory
+worse than the other: its misses keep the streamed poses.  The
 idea of scoring a map by its own free-space contradictions is old (e.g. the "free space violations"
 of scan-matching verification, and map-quality measures in the SLAM evaluation literature); the code
 is ours.

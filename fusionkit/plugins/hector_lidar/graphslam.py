@@ -9,6 +9,11 @@ one before.  Distinct poses that score nearly as well (an aliased corridor step)
 alternative measurements of that edge; at the end each is tried in place of the chosen one and kept
 where the re-optimised graph's robust cost drops.
 
+With ``odo_information="hessian"`` a step's translation information follows its match's ``J^T J``:
+``odo_sigma_m`` along the best-constrained direction, up to ``1 / sqrt(odo_min_conditioning)`` times
+more along a weak one (a corridor), so that a slip along a corridor costs the graph little to undo when
+a loop disagrees with it.
+
 Every ``loop_every`` nodes, older nodes near the estimate (the radius grows with the distance driven
 since the last closure) are grouped into runs of consecutive nodes; the scan is matched against a
 submap around the nearest node of each run, with a wide window (the submap stops at an aliased step,

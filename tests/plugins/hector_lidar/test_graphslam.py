@@ -5,6 +5,7 @@ benchmarks/bench_lidar.py, and test_hector_lidar.py's pipeline run on a Freiburg
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from fusionkit.plugins.hector_lidar.graphslam import GraphSlam, GraphSlamConfig, free_space_violations, range_change
 from fusionkit.plugins.hector_lidar.matcher import transform_points
@@ -124,3 +125,16 @@ def test_the_motion_filter_does_not_trust_a_front_end_that_says_it_did_not_move(
     g.add(moved, front_pose=xi)  # the front end says "still here", the ranges say otherwise: a node
     assert len(g.poses) == 2
     assert g.node_scans == [0, 2]
+
+
+def test_a_corridor_step_is_weak_along_the_corridor() -> None:
+    g = GraphSlam(GraphSlamConfig(odo_information="hessian", odo_sigma_m=0.05, odo_min_conditioning=0.01))
+    H = np.diag([1e-4, 1.0, 1.0])  # world frame: the match pins y, hardly x (a corridor along x)
+    for theta_i in (0.0, np.pi / 2):  # the residual is in the frame of pose i: x_world is y_i at 90 deg
+        W = g._shaped_information(H, theta_i)
+        cov = np.linalg.inv(W.T @ W)
+        along = np.array([np.cos(theta_i), -np.sin(theta_i)])  # world x in frame i
+        across = np.array([np.sin(theta_i), np.cos(theta_i)])
+        assert np.sqrt(along @ cov[:2, :2] @ along) == pytest.approx(0.5, rel=1e-6)  # 0.05 / sqrt(0.01)
+        assert np.sqrt(across @ cov[:2, :2] @ across) == pytest.approx(0.05, rel=1e-6)
+        assert cov[2, 2] == pytest.approx(0.02**2)
