@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 import pytest
-from threadpoolctl import threadpool_info
+from threadpoolctl import threadpool_info, threadpool_limits
 
 from fusionkit.cli import main
 from fusionkit.commands.pipeline import _thread_limits
 
 
 def test_pools_are_capped_inside_and_restored_after() -> None:
-    with _thread_limits(0):  # 0: the libraries' own defaults, untouched (and numpy's BLAS loaded)
-        before = [p["num_threads"] for p in threadpool_info()]
-    assert before, "numpy's BLAS should be loaded and visible to threadpoolctl"
-    with _thread_limits(1):
-        assert [p["num_threads"] for p in threadpool_info()] == [1] * len(before)
-    assert [p["num_threads"] for p in threadpool_info()] == before
+    # the suite runs with one BLAS thread (tests/conftest.py): open the pools to 2 so that the cap shows
+    with threadpool_limits(limits=2):
+        with _thread_limits(0):  # 0: the libraries' own settings, untouched
+            before = [p["num_threads"] for p in threadpool_info()]
+        assert before and all(n == 2 for n in before), before
+        with _thread_limits(1):
+            assert [p["num_threads"] for p in threadpool_info()] == [1] * len(before)
+        assert [p["num_threads"] for p in threadpool_info()] == before
 
 
 def test_negative_count_is_a_one_line_error(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:  # type: ignore[no-untyped-def]
