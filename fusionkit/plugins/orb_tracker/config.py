@@ -127,6 +127,10 @@ class OrbTrackerConfig(StrictModel):
                                                                    "global bundle adjustment (every keyframe "
                                                                    "and point) after each loop correction, "
                                                                    "as ORB-SLAM runs one; 0 = none (count)")
+    loop_covisibility_weights: bool = Field(False, description="Weight each pose-graph edge by the map points "
+                                                              "its keyframes share (/100), so a loop "
+                                                              "correction bends the graph where the map is "
+                                                              "weakly held (fast turns); false = all edges 1")
     # --- map storage
     mode: Literal["slam", "localization"] = Field(
         "slam", description="'slam': build the map; 'localization': track and relocalize against the map "

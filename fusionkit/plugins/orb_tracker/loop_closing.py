@@ -69,7 +69,8 @@ class LoopCloser:
                  min_consistency: int = 3, min_inliers: int = 20, min_matches: int = 40,
                  exclude_recent_s: float = 3.0, covis_edge_min: int = 100, pgo_iterations: int = 20,
                  scale_factor: float = 1.2, min_depth_spread: float = 0.04, max_drift: float = 0.1,
-                 global_ba_iterations: int = 0, stats: dict[str, int] | None = None,
+                 global_ba_iterations: int = 0, covisibility_weights: bool = False,
+                 stats: dict[str, int] | None = None,
                  record: Callable[[str, float, float], None] | None = None,
                  queued: Callable[[], list[Keyframe]] | None = None) -> None:
         self.map = smap
@@ -86,6 +87,7 @@ class LoopCloser:
         self.min_depth_spread = min_depth_spread
         self.max_drift = max_drift
         self.global_ba_iterations = global_ba_iterations
+        self.covisibility_weights = covisibility_weights
         self.stats = stats if stats is not None else {}
         self._record = record
         self._queued = queued
@@ -335,12 +337,19 @@ class LoopCloser:
                 add(a, b, S0)
             for a, b in self.loop_edges:
                 add(a, b, S0)
+            def weight(a: Keyframe, b_id: int) -> float:
+                # covisibility weights: an edge is as stiff as the points its keyframes share, so the
+                # correction bends the graph where the map is weakly held together (fast turns)
+                if not self.covisibility_weights:
+                    return 1.0
+                return max(a.covis.get(b_id, 0), 15) / self.covis_edge_min
+
             for n in range(1, len(kfs)):
-                add(kfs[n - 1].id, kfs[n].id, S_meas)
+                add(kfs[n - 1].id, kfs[n].id, S_meas, weight(kfs[n - 1], kfs[n].id))
             for k in kfs:
                 for other, w in k.covis.items():
                     if w >= self.covis_edge_min:
-                        add(k.id, other, S_meas)
+                        add(k.id, other, S_meas, weight(k, other))
             ref_of: dict[int, int] = {}
             for pid in np.flatnonzero(smap.valid[: smap.n]).tolist():
                 r = corrected_by.get(pid)
@@ -441,6 +450,7 @@ class LoopCloser:
 def attach_back_end(mapper: Any, smap: SlamMap, camera: CameraModel, level_sigma2: Arr,
                     db: KeyframeDatabase | None, *, culling: bool, culling_ratio: float, loop_closing: bool,
                     min_consistency: int = 3, min_matches: int = 40, global_ba_iterations: int = 0,
+                    covisibility_weights: bool = False,
                     record: Callable[[str, float, float], None] | None = None) -> LoopCloser | None:
     """Add keyframe culling and place recognition / loop closing to a local mapper's per-keyframe steps.
 
@@ -464,7 +474,8 @@ def attach_back_end(mapper: Any, smap: SlamMap, camera: CameraModel, level_sigma
         mapper.after_keyframe.append(("place_recognition", add))
         return None
     closer = LoopCloser(smap, camera, level_sigma2, db, min_consistency=min_consistency, min_matches=min_matches,
-                        global_ba_iterations=global_ba_iterations, stats=stats, record=record,
+                        global_ba_iterations=global_ba_iterations, covisibility_weights=covisibility_weights,
+                        stats=stats, record=record,
                         queued=mapper.queued)
     mapper.after_keyframe.append(("loop_closing", closer.process))
     return closer

@@ -109,7 +109,8 @@ class Tracker:
             self.mapper, self.map, self.camera, self.sigma2, self.db, culling=self.cfg.keyframe_culling,
             culling_ratio=self.cfg.keyframe_culling_ratio, loop_closing=self.cfg.loop_closing,
             min_consistency=self.cfg.loop_min_consistency, min_matches=self.cfg.loop_min_matches,
-            global_ba_iterations=self.cfg.loop_global_ba_iterations, record=self._record)
+            global_ba_iterations=self.cfg.loop_global_ba_iterations,
+            covisibility_weights=self.cfg.loop_covisibility_weights, record=self._record)
         if self.cfg.mapping == "thread":
             self.mapper.start()
         self.state = INITIALIZING if not self.map.keyframes else LOST
