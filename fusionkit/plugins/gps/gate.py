@@ -4,32 +4,46 @@ State ``x = (p_enu, v_enu)``; between fixes ``F = [[I, dt I], [0, I]]`` with whi
 process noise of density ``accel_sigma``.  A fix ``z`` with covariance ``R`` is accepted when
 ``d2 = y^T S^-1 y`` (``y = z - H x``, ``S = H P H^T + R``) is below the chi-square quantile of
 ``probability`` with 3 degrees of freedom.
+
+filterpy is imported when the first track starts, not with this module: ``filterpy.kalman`` loads
+``scipy.stats`` (about a second of CPU), which loading the plugins (``make_registry``) should not pay.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 from numpy.typing import NDArray
 from scipy.linalg import block_diag
-from scipy.stats import chi2
+from scipy.special import gammaincinv
+
+if TYPE_CHECKING:
+    from filterpy.kalman import KalmanFilter
 
 F = NDArray[np.float64]
 
-__all__ = ["PositionGate"]
+__all__ = ["PositionGate", "chi2_quantile"]
+
+
+def chi2_quantile(probability: float, dof: int) -> float:
+    """The chi-square quantile ``chi2.ppf(probability, dof)``, as ``2 P^-1(dof / 2, probability)`` (the
+    inverse regularized lower incomplete gamma function; ``scipy.special`` does not load ``scipy.stats``)."""
+    return float(2.0 * gammaincinv(0.5 * dof, probability))
 
 
 class PositionGate:
     """Accepts or rejects each fix against the track so far (no I/O)."""
 
     def __init__(self, probability: float, accel_sigma_m_s2: float) -> None:
-        self.threshold = float(chi2.ppf(probability, df=3))
+        self.threshold = chi2_quantile(probability, 3)
         self.accel_sigma = accel_sigma_m_s2
         self.kf: KalmanFilter | None = None
         self.t_ns: int | None = None
 
     def reset(self, t_ns: int, z: F, R: F) -> None:
+        from filterpy.kalman import KalmanFilter
+
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.x = np.concatenate([z, np.zeros(3)])
         kf.P = block_diag(R, np.eye(3) * 25.0)  # unknown velocity: 5 m/s standard deviation
@@ -42,6 +56,8 @@ class PositionGate:
         if self.kf is None or self.t_ns is None:
             self.reset(t_ns, z, R)
             return True, 0.0
+        from filterpy.common import Q_discrete_white_noise
+
         kf = self.kf
         dt = max(0.0, (t_ns - self.t_ns) * 1e-9)
         kf.F = np.eye(6)

@@ -14,6 +14,9 @@ Pipeline, streamed over blocks of samples (the result does not depend on how the
 Stride (Weinberg 2002): ``L = K * (a_max - a_min) ** 0.25`` with ``a_max - a_min`` the peak-to-trough
 range of the filtered magnitude over the step; ``K`` is calibrated from a walked distance with
 :func:`calibrate_weinberg_k`.
+
+``scipy.signal`` is imported by :class:`StepDetector`, not with this module, so that loading the plugins
+(``make_registry``) does not pay for it when no pedometer runs.
 """
 
 from __future__ import annotations
@@ -22,7 +25,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import signal
 
 F = NDArray[np.float64]
 
@@ -60,8 +62,10 @@ class StepDetector:
     def __init__(self, p: DetectorParams) -> None:
         self.p = p
         self.step_ns = 1e9 / p.rate_hz
-        self.sos = signal.butter(p.filter_order, [b / (0.5 * p.rate_hz) for b in p.band_hz], btype="band",
-                                 output="sos")
+        from scipy.signal import butter
+
+        self.sos = butter(p.filter_order, [b / (0.5 * p.rate_hz) for b in p.band_hz], btype="band",
+                         output="sos")
         self.zi: F | None = None
         alpha = 1.0 / (p.rms_time_constant_s * p.rate_hz)
         self._rms_b, self._rms_a = np.array([alpha]), np.array([1.0, alpha - 1.0])
@@ -77,6 +81,8 @@ class StepDetector:
 
     def process(self, t_ns: NDArray[np.int64], accel: F) -> list[tuple[int, float]]:
         """Steps confirmed by these samples (strictly increasing ``t_ns``)."""
+        from scipy.signal import lfilter, sosfilt, sosfilt_zi
+
         m = np.sqrt(np.einsum("ij,ij->i", accel, accel))
         self.samples += len(m)
         if len(m) == 0:
@@ -96,10 +102,10 @@ class StepDetector:
         tg = np.asarray(kk * self.step_ns, dtype=np.float64)
         x = np.interp(tg, t_all, m_all)
         if self.zi is None:
-            self.zi = signal.sosfilt_zi(self.sos) * x[0]
+            self.zi = sosfilt_zi(self.sos) * x[0]
             self._rms_zi = np.array([0.0])
-        y, self.zi = signal.sosfilt(self.sos, x, zi=self.zi)
-        ms, self._rms_zi = signal.lfilter(self._rms_b, self._rms_a, y * y, zi=self._rms_zi)
+        y, self.zi = sosfilt(self.sos, x, zi=self.zi)
+        ms, self._rms_zi = lfilter(self._rms_b, self._rms_a, y * y, zi=self._rms_zi)
         return self._peaks(tg, y, np.sqrt(ms))
 
     def _peaks(self, tg: F, y: F, rms: F) -> list[tuple[int, float]]:
