@@ -1,8 +1,10 @@
 """The scale experiment on real EuRoC V1_01: real 200 Hz IMU + OpenVINS truth poses x 0.37 + 1 cm noise.
 
-Shared by the test and the note; ``python -m`` it from the repo root to print the figures::
+Shared by the test and the note; run it from the repo root to print the figures::
 
-    .venv/bin/python tests/plugins/fusion/euroc_experiment.py
+    .venv/bin/python tests/plugins/fusion/euroc_experiment.py ../shared/data/euroc_v101_micro 40 [ekf|ukf] [seeds] [vi]
+
+``seeds`` is a comma list (default 0); ``vi`` turns the visual-inertial alignment on (``VI_SETTINGS``).
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ BA0_STD = 0.1  #: initial accelerometer-bias sigma, m/s^2
 STILL_MODEL = "velocity"  #: init.visual_still_model ("zupt": the older zero-velocity update)
 #: init.visual_inertial (the visual-inertial alignment handed to the filter); None: the filter alone
 VI: dict[str, object] | None = None
+#: the alignment's settings tried (argv ``vi``): OpenVINS' own accel-bias walk in this folder (0.0133, see
+#: euroc_alignment.py), accel noise 0.005, re-aligned and handed over every 0.5 s for the first 20 s
+VI_SETTINGS: dict[str, object] = {"accel_bias_walk": 0.0133, "accel_noise_density": 0.005, "max_window_s": 20.0}
 ROT_STD = 0.03  #: rotation sigma given to the filter for the visual poses, rad (0.01 is added; the truth's own
 #: rotation error comes on top: orientation NEES 56 even at 0.03)
 
@@ -128,15 +133,22 @@ if __name__ == "__main__":
     root = Path(sys.argv[1]) if len(sys.argv) > 1 else Path("../shared/data/euroc_v101_micro")
     seconds = float(sys.argv[2]) if len(sys.argv) > 2 else 40.0
     kind = sys.argv[3] if len(sys.argv) > 3 else "ekf"
-    w0 = time.perf_counter()
-    r = run(root, seconds, kind)
-    print(f"{kind}: {seconds:.0f} s of V1_01 in {time.perf_counter() - w0:.1f} s wall")
-    print(f"motion starts at {r.t_motion_s:.2f} s; first visual update at {r.t_first_visual_s:.2f} s")
-    print(f"scale within 1% of {SCALE:.5f} units/m from {r.t_converged_s:.2f} s on "
-          f"({r.t_converged_s - r.t_motion_s:.2f} s after motion starts); final {r.scale[-1]:.5f} "
-          f"(error {100 * (r.scale[-1] / SCALE - 1):+.3f} %)")
-    print(f"accel bias est {np.round(r.ba_est, 4)} truth {np.round(r.ba_truth, 4)} "
-          f"|diff| {np.linalg.norm(r.ba_est - r.ba_truth):.4f} m/s^2")
-    print(f"gyro bias  est {np.round(r.bg_est, 5)} truth {np.round(r.bg_truth, 5)} "
-          f"|diff| {np.linalg.norm(r.bg_est - r.bg_truth):.5f} rad/s")
-    print(f"counters {r.counters}")
+    seeds = [int(k) for k in sys.argv[4].split(",")] if len(sys.argv) > 4 else [0]
+    if len(sys.argv) > 5 and sys.argv[5] == "vi":
+        VI = VI_SETTINGS
+    for seed in seeds:
+        w0 = time.perf_counter()
+        r = run(root, seconds, kind, seed=seed)
+        k10 = min(int(np.searchsorted(r.t_s, r.t_motion_s + 10.0)), len(r.t_s) - 1)
+        print(f"{kind}, seed {seed}{', visual-inertial alignment' if VI else ''}: {seconds:.0f} s of V1_01 in "
+              f"{time.perf_counter() - w0:.1f} s wall")
+        print(f"motion starts at {r.t_motion_s:.2f} s; first visual update at {r.t_first_visual_s:.2f} s")
+        print(f"scale within 1% of {SCALE:.5f} units/m from {r.t_converged_s:.2f} s on "
+              f"({r.t_converged_s - r.t_motion_s:.2f} s after motion starts); after 10 s of motion "
+              f"{100 * (r.scale[k10] / SCALE - 1):+.2f} %; final {r.scale[-1]:.5f} "
+              f"(error {100 * (r.scale[-1] / SCALE - 1):+.3f} %)")
+        print(f"accel bias est {np.round(r.ba_est, 4)} truth {np.round(r.ba_truth, 4)} "
+              f"|diff| {np.linalg.norm(r.ba_est - r.ba_truth):.4f} m/s^2")
+        print(f"gyro bias  est {np.round(r.bg_est, 5)} truth {np.round(r.bg_truth, 5)} "
+              f"|diff| {np.linalg.norm(r.bg_est - r.bg_truth):.5f} rad/s")
+        print(f"counters {r.counters}")
