@@ -6,6 +6,27 @@ frame and the current one and scored by symmetric transfer errors under chi-squa
 low-parallax scenes).  The chosen motion triangulates the matches; a point is kept only when it lies in
 front of both cameras, reprojects within the gate and sees enough parallax.  Too few points or too
 little parallax is reported as a reason and the caller tries again on the next frame.
+
+Parallax pre-check (before any model is fitted): while the wearer stands still every match stays in
+place, and fitting, decomposing and triangulating two models on every frame of a still start is most
+of the initializer's cost.  The median angle between the two views' rays of the matches (undistorted
+bearings, no rotation compensated) is compared with ``precheck_fraction * min_parallax_deg``; below it
+the frame is reported as "not enough parallax" at once.  The angle is not compensated for rotation on
+purpose: a rotation-compensated residual is a lower bound of the parallax that can fall to a tenth of it
+(a plane seen across a sideways step: the best rotation absorbs most of the flow, and the homography
+still recovers the motion), whereas the raw angle stayed above a quarter of the median parallax even for
+a pan chosen to cancel a sideways step, in a simulation of random scenes and motions with a median
+parallax of 1-3 deg (raw / parallax: minimum 0.25, 1st percentile 0.63).  The default fraction, 0.2,
+is below that, so a frame that could pass the parallax test is not held back.
+
+Matching the two frames in their 100 px windows costs more than the models on a still frame, so the
+pre-check first looks for keypoints that have not moved (:func:`count_in_place`): a current keypoint
+with a reference keypoint of a neighbouring octave and a close descriptor within ``f * angle`` pixels
+(then their rays are less than ``angle`` apart, the pixel-to-angle rate being at most ``1 / f``).
+When more than half of the keypoints of the smaller frame are in place, the median ray angle of any
+one-to-one match set is very likely below the threshold, and the frame is refused without matching;
+otherwise the frames are matched and the angle is checked on the matches, and the result is exactly
+that of a reconstruction without the pre-check.
 """
 
 from __future__ import annotations
@@ -19,11 +40,11 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from fusionkit.plugins.orb_tracker.camera import CameraModel
-from fusionkit.plugins.orb_tracker.features import Features
+from fusionkit.plugins.orb_tracker.features import Features, hamming
 from fusionkit.plugins.orb_tracker.matching import match_pairs
 from fusionkit.plugins.orb_tracker.optimize import triangulate
 
-__all__ = ["InitResult", "match_for_init", "reconstruct", "score_models"]
+__all__ = ["InitResult", "count_in_place", "match_for_init", "median_ray_angle_deg", "reconstruct", "score_models"]
 
 Arr = NDArray[Any]
 CHI2_1DOF = 3.841
@@ -53,6 +74,33 @@ def match_for_init(ref: Features, cur: Features, window_px: float = 100.0) -> tu
     qi, ti = pairs["i"].astype(np.intp), pairs["j"].astype(np.intp)
     keep = (pairs["v"] < window_px) & (np.abs(ref.octave[qi] - cur.octave[ti]) <= 1)
     return match_pairs(ref.desc, cur.desc, qi[keep], ti[keep], ratio=0.9, max_dist=50)
+
+
+def median_ray_angle_deg(xn1: Arr, xn2: Arr) -> float:
+    """Median angle, degrees, between the rays ``(x, y, 1)`` of matched normalized points in two views.
+
+    The rotation between the views is not compensated: the angle is zero only when the camera neither
+    turned nor moved (up to the keypoints' noise), and it is the parallax's pre-check (module docstring).
+    """
+    if len(xn1) == 0:
+        return 0.0
+    b1 = np.column_stack([xn1, np.ones(len(xn1))])
+    b2 = np.column_stack([xn2, np.ones(len(xn2))])
+    # atan2(|b1 x b2|, b1 . b2): accurate for the small angles of a still camera, unlike arccos
+    ang = np.arctan2(np.linalg.norm(np.cross(b1, b2), axis=1), (b1 * b2).sum(1))
+    return float(np.degrees(np.median(ang)))
+
+
+def count_in_place(ref: Features, cur: Features, radius_px: float, max_dist: int = 50) -> int:
+    """Keypoints of ``cur`` whose nearest ``ref`` keypoint (undistorted pixels) is within ``radius_px``, of
+    the same octave +-1 and within ``max_dist`` bits of its descriptor: matches that have not moved."""
+    if len(ref) == 0 or len(cur) == 0:
+        return 0
+    d, j = cKDTree(ref.un).query(cur.un, k=1, distance_upper_bound=radius_px)
+    near = np.flatnonzero(np.isfinite(d))
+    j = j[near]
+    ok = (np.abs(ref.octave[j] - cur.octave[near]) <= 1) & (hamming(ref.desc[j], cur.desc[near]) <= max_dist)
+    return int(ok.sum())
 
 
 def _homography_errors(H: Arr, x1: Arr, x2: Arr) -> tuple[Arr, Arr]:
@@ -113,13 +161,33 @@ def _check_motion(R: Arr, t: Arr, xn1: Arr, xn2: Arr, K: Arr, sigma2: Arr,
 
 
 def reconstruct(ref: Features, cur: Features, camera: CameraModel, level_sigma2: Arr, *,
-                min_points: int = 80, min_parallax_deg: float = 1.0) -> tuple[InitResult | None, str, int]:
-    """Try to initialize from two frames; returns (result or None, reason, number of matches)."""
+                min_points: int = 80, min_parallax_deg: float = 1.0,
+                precheck_fraction: float = 0.2) -> tuple[InitResult | None, str, int]:
+    """Try to initialize from two frames; returns (result or None, reason, number of matches).
+
+    ``precheck_fraction``: no model is fitted while the matches' median ray angle is below this fraction
+    of ``min_parallax_deg``, and the frames are not even matched while most keypoints stay in place (the
+    parallax pre-check of the module docstring); 0 turns the pre-check off.  On a frame refused before
+    matching, the number returned is the count of keypoints in place.
+    """
+    threshold_deg = precheck_fraction * min_parallax_deg
+    if precheck_fraction > 0:
+        radius = min(float(camera.K[0, 0]), float(camera.K[1, 1])) * np.radians(threshold_deg)
+        still = count_in_place(ref, cur, radius)
+        if still >= max(min_points, 8) and 2 * still > min(len(ref), len(cur)):
+            return None, (f"not enough parallax ({still} of {min(len(ref), len(cur))} keypoints within "
+                          f"{radius:.2f} px of the reference's, before matching)"), still
     i1, i2 = match_for_init(ref, cur)
     n = len(i1)
     if n < max(min_points, 8):
         return None, f"only {n} matches to the reference frame", n
     p1, p2 = ref.un[i1], cur.un[i2]
+    xn1, xn2 = camera.normalized(p1), camera.normalized(p2)
+    if precheck_fraction > 0:
+        angle = median_ray_angle_deg(xn1, xn2)
+        if angle < threshold_deg:
+            return None, (f"not enough parallax (median ray angle {angle:.3f} deg < {threshold_deg:.3f} deg, "
+                          "before fitting a model)"), n
     K = camera.K
     sigma2 = level_sigma2[np.minimum(ref.octave[i1], len(level_sigma2) - 1)]
     try:
@@ -134,7 +202,6 @@ def reconstruct(ref: Features, cur: Features, camera: CameraModel, level_sigma2:
     F = Kinv.T @ E @ Kinv
     sh, sf = score_models(H, F, p1, p2, sigma2)
     rh = sh / max(sh + sf, 1e-9)
-    xn1, xn2 = camera.normalized(p1), camera.normalized(p2)
     min_cos = float(np.cos(np.radians(min_parallax_deg * 0.1)))  # per-point gate; the median is checked below
     preferred = "homography" if rh > 0.45 else "essential"
     R1, R2, te = cv2.decomposeEssentialMat(E)
