@@ -19,7 +19,12 @@ Then the map of the loop-closing run is saved (``map_save``), loaded again in ``
 and the first lap is tracked against it: frames 'ok', keyframes (unchanged), ATE under the SLAM run's
 alignment.
 
-Run: ``.venv/bin/python benchmarks/bench_orb_loop.py [--patterns square_cw circle_in] [--cache DIR]``
+``--set KEY=VALUE ...`` passes orb_tracker settings to every run, e.g. the global BA after each loop
+(``loop_global_ba_iterations=10``), pose-graph edges weighted by shared points
+(``loop_covisibility_weights=true``) and widest-baseline-first triangulation
+(``triangulation_widest_first=true``).
+
+Run: ``.venv/bin/python benchmarks/bench_orb_loop.py [--patterns square_cw circle_in] [--cache DIR] [--set ...]``
 """
 
 from __future__ import annotations
