@@ -19,6 +19,10 @@ class EurocConfig(StrictModel):
                                                      "relative paths are relative to the recording folder")
     image_mode: Literal["unchanged", "grayscale", "color"] = Field(
         "grayscale", description="How cv2.imread decodes frames: as stored, 8-bit grey, or 8-bit BGR")
+    prefetch_frames: int = Field(0, ge=0, le=64, description="Camera frames decoded ahead by a background "
+                                                             "thread (cv2.imread releases the GIL, so decoding "
+                                                             "overlaps tracking on another core); 0: each frame "
+                                                             "is decoded when it is produced (count)")
     on_bad_record: Literal["skip", "error"] = Field(
         "skip", description="A NaN value, a time going backwards or a missing image file: skip the record "
                             "with a warning (counted), or stop with an error naming file and line")

@@ -6,7 +6,11 @@ folders:
 * ``imu0`` (``imu``): ``ImuSample`` in frame ``imu0`` from ``imu0/data.csv`` (t ns, gyro rad/s,
   accel m/s^2);
 * ``cam0``, ``cam1`` (``camera``): ``CameraFrame`` per row of ``camN/data.csv``; the image is decoded
-  with ``cv2.imread`` only when the record is produced (lazily, while iterating);
+  with ``cv2.imread`` only when the record is produced (lazily, while iterating), or, with
+  ``prefetch_frames: N``, up to N frames ahead by one background thread per stream (``cv2.imread``
+  releases the GIL: decoding overlaps tracking on a second core).  The records, their order and the
+  bad-image handling are the same either way; the thread stops when the stream is closed, exhausted or
+  fails, and at the latest when the reader is closed;
 * ``truth`` (``pose``, truth): the body pose in the world from ``state_groundtruth_estimate0/data.csv``
   or the ``truth_file`` parameter; estimators never see it unless a pipeline allows it;
 * ``leica0`` (``pose``, truth), where present: the Leica prism position only, with the identity
@@ -26,7 +30,9 @@ ground-truth file is read whole when the folder is opened: a bad row in it is an
 from __future__ import annotations
 
 import logging
+from collections import deque
 from collections.abc import Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
@@ -158,6 +164,7 @@ class EurocReader:
                 self._imu_paths[d.name] = csv
             elif kind == "camera":
                 self._cams[d.name] = read_image_csv(csv)
+        self._prefetchers: set[ThreadPoolExecutor] = set()
         self._truth: tuple[Path, Any] | None = None
         truth_path = None
         if config.truth_file is not None:
@@ -221,7 +228,10 @@ class EurocReader:
         raise InputError(f"{self.source}: no stream {name!r} (streams: {', '.join(self.streams()) or 'none'})")
 
     def close(self) -> None:
-        pass
+        """Stops the prefetch threads of streams still open (their frames decoded ahead are dropped)."""
+        for pool in list(self._prefetchers):
+            pool.shutdown(wait=True, cancel_futures=True)
+        self._prefetchers.clear()
 
     # -- records -----------------------------------------------------------------------------------
 
@@ -247,10 +257,11 @@ class EurocReader:
         flag = {"unchanged": cv2.IMREAD_UNCHANGED, "grayscale": cv2.IMREAD_GRAYSCALE,
                 "color": cv2.IMREAD_COLOR}[self.config.image_mode]
         folder = self.mav0 / name / "data"
-        names = list(csv.values)
-        for k in range(len(csv.t_ns)):
-            path = folder / str(names[k])
-            img = cv2.imread(str(path), flag)
+        paths = [folder / str(v) for v in csv.values]
+        images = (self._prefetched(name, paths, flag) if self.config.prefetch_frames > 0
+                  else (cv2.imread(str(p), flag) for p in paths))
+        for k, img in enumerate(images):
+            path = paths[k]
             where = f"{csv.path}:{csv.lines[k]}"
             if img is None:
                 self.guard.bad(name, "missing_image", where,
@@ -258,6 +269,33 @@ class EurocReader:
                                else f"image {path.name} is missing")
                 continue
             yield (where, CameraFrame(int(csv.t_ns[k]), name, img, name))
+
+    def _prefetched(self, name: str, paths: list[Path], flag: int) -> Iterator[Any]:
+        """``cv2.imread(path, flag)`` of each path, in order, decoded up to ``prefetch_frames`` ahead by one
+        worker thread; an exception of the decoder is raised here, in the consumer, at its frame."""
+        import cv2
+
+        def read(path: Path) -> Any:
+            return cv2.imread(str(path), flag)
+
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"euroc_prefetch_{name}")
+        self._prefetchers.add(pool)
+        ahead: deque[Future[Any]] = deque()
+        todo = iter(paths)
+        try:
+            for p in todo:
+                ahead.append(pool.submit(read, p))
+                if len(ahead) >= self.config.prefetch_frames:
+                    break
+            while ahead:
+                img = ahead.popleft().result()
+                for p in todo:  # keep the queue full: one new frame per frame taken
+                    ahead.append(pool.submit(read, p))
+                    break
+                yield img
+        finally:  # exhausted, closed by the consumer (GeneratorExit) or failed: stop the worker
+            pool.shutdown(wait=True, cancel_futures=True)
+            self._prefetchers.discard(pool)
 
     def _truth_items(self) -> Iterator[tuple[int, Record]]:
         assert self._truth is not None
