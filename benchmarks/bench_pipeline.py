@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_pipeline.py [--seconds 20] [--pattern circle_in]
         [--blas-threads 1] [--mapping config|inline|thread] [--mapping-lag K] [--opencv-threads N]
-        [--no-profile] [--per-thread] [--set NODE.PARAM=VALUE ...]
+        [--no-profile] [--per-thread] [--set NODE.PARAM=VALUE ...] [--prefetch N]
 
 Data: a simulated helmet walk (``fusionkit simulate --pattern P --seconds S``: a EuRoC folder, 20 Hz
 752 x 480 grey frames, 200 Hz IMU), written once under ``runs/bench_pipeline/`` and read back by later
@@ -70,7 +70,8 @@ def recording(pattern: str, seconds: float) -> Path:
     return rec
 
 
-def pipeline_config(mapping: str, lag: int | None, sets: Sequence[str] = ()) -> tuple[Path, int]:
+def pipeline_config(mapping: str, lag: int | None, sets: Sequence[str] = (),
+                    prefetch: int | None = None) -> tuple[Path, int]:
     """``configs/helmet_vio.yaml`` reading a EuRoC folder (and the tracker's ``n_features``); ``sets``
     are ``node.param=value`` overrides (value in YAML: ``tracker.ba_window=6``)."""
     cfg = yaml.safe_load((ROOT / "configs" / "helmet_vio.yaml").read_text(encoding="utf-8"))
@@ -78,6 +79,8 @@ def pipeline_config(mapping: str, lag: int | None, sets: Sequence[str] = ()) -> 
                     "streams": {"imu": {"type": "imu", "source": "imu0"},
                                 "cam0": {"type": "camera", "source": "cam0"}},
                     "frames": ["imu0", "cam0"]}
+    if prefetch is not None:
+        cfg["input"]["params"] = {"prefetch_frames": prefetch}
     params = cfg["nodes"]["tracker"]["params"]
     if mapping != "config":
         params["mapping"] = mapping
@@ -85,6 +88,8 @@ def pipeline_config(mapping: str, lag: int | None, sets: Sequence[str] = ()) -> 
     if lag is not None:
         params["mapping_max_lag_keyframes"] = lag
         tag += f"lag{lag}"
+    if prefetch is not None:
+        tag += f"-prefetch{prefetch}"
     for item in sets:
         key, sep, value = item.partition("=")
         node, _, param = key.partition(".")
@@ -124,6 +129,8 @@ def main() -> None:
                          "back end; default: as configured)")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
                     help="override a node parameter of the copy (repeatable), e.g. tracker.keyframe_min_frames=4")
+    ap.add_argument("--prefetch", type=int, default=None, metavar="N",
+                    help="the euroc reader's prefetch_frames: N frames decoded ahead in a background thread")
     ap.add_argument("--opencv-threads", type=int, default=None,
                     help="OPENCV_FOR_THREADS_NUM for the pipeline and cv2.setNumThreads for the baseline "
                          "(default: OpenCV's own)")
@@ -138,7 +145,7 @@ def main() -> None:
     if args.opencv_threads is not None:
         cv2.setNumThreads(args.opencv_threads)
     rec = recording(args.pattern, args.seconds)
-    cfg_path, n_features = pipeline_config(args.mapping, args.mapping_lag, args.set)
+    cfg_path, n_features = pipeline_config(args.mapping, args.mapping_lag, args.set, args.prefetch)
     pngs = sorted((rec / "mav0" / "cam0" / "data").glob("*.png"))
     w0, c0 = time.perf_counter(), time.process_time()
     images = [cv2.imread(str(p), cv2.IMREAD_GRAYSCALE) for p in pngs]
