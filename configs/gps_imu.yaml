@@ -62,7 +62,7 @@ nodes:
           position_std_m: 10.0         # position sigma until then, m
           velocity_std_m_s: 1.0        # velocity sigma at the start, m/s (the Husky may be rolling)
         static_samples: 10             # IMU samples averaged for the tilt of that start
-        min_track_m: 2.0               # m between the two fixes: the first pose 3.35 s after the first fix
+        min_track_m: 2.0               # m between the two fixes: the heading about 3 s after the first fix
                                        # (8 m: 9.75 s, the same track); 1 m fix noise leaves the heading to
                                        # the filter; travel is along base_link x (output_frame)
         position_std_m: 1.0            # initial position sigma, m (one fix)

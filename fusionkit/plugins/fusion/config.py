@@ -142,7 +142,8 @@ class InitConfig(StrictModel):
                               "sample that carries an "
                               "orientation (an AHRS/INS attitude), R_world_imu from it, the output frame at the "
                               "world origin, velocity 0 with velocity_std_m_s, gyro bias 0 (may be moving)")
-    static_samples: int = Field(200, ge=1, description="IMU samples averaged for the static start")
+    static_samples: int = Field(200, ge=1, description="IMU samples averaged for the static start (and for "
+                                                       "the tilt of a gps_track before_track start)")
     position_std_m: float = Field(0.01, gt=0, description="Initial position sigma, m")
     velocity_std_m_s: float = Field(0.01, gt=0, description="Initial velocity sigma, m/s")
     tilt_std_rad: float = Field(0.02, gt=0, description="Initial roll/pitch sigma, rad")
@@ -270,6 +271,14 @@ class FusionConfig(StrictModel):
             if not port.startswith(prefix):
                 raise ValueError(f"source {port!r}: model {src.model!r} reads {prefix!r} records, so its port "
                                  f"name must start with {prefix!r}")
+        if self.init.before_track is not None and self.init.mode != "gps_track":
+            raise ValueError(f"init.before_track needs init.mode 'gps_track', got {self.init.mode!r}")
+        vi = self.init.visual_inertial
+        if vi is not None and self.max_visual_maps == 0:
+            raise ValueError("init.visual_inertial aligns visual maps: max_visual_maps must be at least 1, got 0")
+        if vi is not None and vi.min_window_s > vi.max_window_s:
+            raise ValueError(f"init.visual_inertial: min_window_s {vi.min_window_s} is above max_window_s "
+                             f"{vi.max_window_s}")
         if self.init.mode == "gps_track":
             g = self.init.gps_source
             if g is None or g not in self.sources or self.sources[g].model not in ("gps", "position"):

@@ -4,6 +4,8 @@ an analytic motion, poses in a rotated, offset, scaled map seen from a camera wi
 from __future__ import annotations
 
 import numpy as np
+import pytest
+from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
 
 from fusionkit.core.node import NodeContext
@@ -115,3 +117,13 @@ def test_node_hands_the_alignment_to_the_filter() -> None:
     s = float(node.engine.flt.x["scale"][0])
     assert abs(s / S_TRUE - 1.0) < 0.01, s
     assert np.linalg.norm(node.engine.flt.x["ba"] - BA) < 0.02
+
+
+@pytest.mark.parametrize(("init", "maps", "match"), [
+    ({"visual_inertial": {}}, 0, "max_visual_maps must be at least 1"),
+    ({"visual_inertial": {"min_window_s": 3.0, "max_window_s": 2.0}}, 1, "min_window_s 3.0 is above"),
+    ({"mode": "static", "before_track": {}}, 1, "before_track needs init.mode 'gps_track'"),
+])
+def test_settings_that_conflict_are_refused(init: dict[str, object], maps: int, match: str) -> None:
+    with pytest.raises(ValidationError, match=match):
+        FusionConfig.model_validate({"max_visual_maps": maps, "init": init})
