@@ -85,8 +85,8 @@ class OrbTrackerConfig(StrictModel):
     ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
     triangulation_neighbours: int = Field(12, ge=1, description="Covisible keyframes searched for new map points")
     triangulation_min_parallax_deg: float = Field(
-        1.146, gt=0, le=30, description="Least angle between the two viewing rays of a new map point, degrees "
-                                        "(1.146 = ORB-SLAM's cos 0.9998)")
+        1.14593, gt=0, le=30, description="Least angle between the two viewing rays of a new map point, degrees "
+                                        "(1.14593: cos 0.9998, as ORB-SLAM)")
     triangulation_widest_first: bool = Field(
         False, description="Search the neighbours with the widest baseline first, so a keypoint is "
                            "triangulated from the best-conditioned pair (else: most covisible first)")

@@ -99,7 +99,7 @@ class LocalMapper:
     """The back end: takes keyframes from tracking and grows and refines the map around them."""
 
     def __init__(self, smap: SlamMap, camera: CameraModel, level_sigma2: Arr, *, ba_window: int = 8,
-                 neighbours: int = 6, ba_nfev: int = 15, min_parallax_deg: float = 1.146,
+                 neighbours: int = 6, ba_nfev: int = 15, min_parallax_deg: float = 1.14593,
                  widest_first: bool = False, fast_turn_rad_s: float | None = None,
                  fast_turn_new_points: bool = False, fast_turn_min_parallax_deg: float | None = None,
                  record: Callable[[str, float, float], None] | None = None) -> None:
