@@ -19,7 +19,7 @@ class EurocConfig(StrictModel):
                                                      "relative paths are relative to the recording folder")
     image_mode: Literal["unchanged", "grayscale", "color"] = Field(
         "grayscale", description="How cv2.imread decodes frames: as stored, 8-bit grey, or 8-bit BGR")
-    prefetch_frames: int = Field(0, ge=0, le=64, description="Camera frames decoded ahead by a background "
+    prefetch_frames: int = Field(4, ge=0, le=64, description="Camera frames decoded ahead by a background "
                                                              "thread (cv2.imread releases the GIL, so decoding "
                                                              "overlaps tracking on another core); 0: each frame "
                                                              "is decoded when it is produced (count)")

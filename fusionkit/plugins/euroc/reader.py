@@ -6,9 +6,10 @@ folders:
 * ``imu0`` (``imu``): ``ImuSample`` in frame ``imu0`` from ``imu0/data.csv`` (t ns, gyro rad/s,
   accel m/s^2);
 * ``cam0``, ``cam1`` (``camera``): ``CameraFrame`` per row of ``camN/data.csv``; the image is decoded
-  with ``cv2.imread`` only when the record is produced (lazily, while iterating), or, with
-  ``prefetch_frames: N``, up to N frames ahead by one background thread per stream (``cv2.imread``
-  releases the GIL: decoding overlaps tracking on a second core).  The records, their order and the
+  with ``cv2.imread`` when the record is produced (lazily, while iterating), up to ``prefetch_frames``
+  (default 4; 0: none) frames ahead by one background thread per stream (``cv2.imread`` releases the
+  GIL: decoding overlaps tracking on a second core; measured with ``benchmarks/bench_pipeline.py
+  --prefetch N``).  The records, their order and the
   bad-image handling are the same either way; the thread stops when the stream is closed, exhausted or
   fails, and at the latest when the reader is closed;
 * ``truth`` (``pose``, truth): the body pose in the world from ``state_groundtruth_estimate0/data.csv``

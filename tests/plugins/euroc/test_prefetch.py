@@ -31,9 +31,13 @@ def cam_copy(shared_data, tmp_path: Path) -> Path:  # type: ignore[no-untyped-de
     return dst.parent.parent
 
 
+def test_default_is_four_frames_ahead() -> None:
+    assert EurocConfig().prefetch_frames == 4
+
+
 @pytest.mark.parametrize("ahead", [1, 3, 64])
 def test_same_records_in_the_same_order(cam_copy: Path, ahead: int) -> None:
-    plain = list(EurocReader(str(cam_copy), EurocConfig()).iter_stream("cam0"))
+    plain = list(EurocReader(str(cam_copy), EurocConfig(prefetch_frames=0)).iter_stream("cam0"))
     r = EurocReader(str(cam_copy), EurocConfig(prefetch_frames=ahead))
     fetched = list(r.iter_stream("cam0"))
     assert len(plain) == len(fetched) == 20
