@@ -63,17 +63,20 @@ def bucket_keypoints(xy: NDArray[np.float64], response: NDArray[np.float32], n_k
     cx = np.clip((xy[:, 0] * cols / max(width, 1)).astype(np.int64), 0, cols - 1)
     cy = np.clip((xy[:, 1] * rows / max(height, 1)).astype(np.int64), 0, rows - 1)
     cell = cy * cols + cx
-    order = np.lexsort((-response, cell))  # by cell, strongest first
-    sorted_cell = cell[order]
-    first = np.searchsorted(sorted_cell, sorted_cell, side="left")
-    rank = np.arange(n) - first
+    strongest = np.argsort(-response, kind="stable")  # strongest first, equal ones by index
+    rank = np.empty(n, dtype=np.int64)
+    rank[strongest] = np.arange(n)
+    order = np.argsort(cell * n + rank)  # by cell, strongest first (the keys are unique)
+    per_cell = np.bincount(cell, minlength=cols * rows)
+    first = np.cumsum(per_cell) - per_cell
     quota = -(-n_keep // (cols * rows))
-    take = order[rank < quota]
+    take = order[np.arange(n) - first[cell[order]] < quota]
     if len(take) > n_keep:
         take = take[np.argsort(-response[take], kind="stable")[:n_keep]]
     elif len(take) < n_keep:
-        rest = np.setdiff1d(np.arange(n), take, assume_unique=True)
-        rest = rest[np.argsort(-response[rest], kind="stable")[: n_keep - len(take)]]
+        taken = np.zeros(n, dtype=bool)
+        taken[take] = True
+        rest = strongest[~taken[strongest]][: n_keep - len(take)]
         take = np.concatenate([take, rest])
     return np.sort(take)
 

@@ -33,7 +33,9 @@ def unique_best(q: IntArr, t: IntArr, dist: NDArray[np.int64]) -> tuple[IntArr, 
     """Keep, for each train index claimed by several queries, only the closest pair."""
     if len(q) == 0:
         return q, t, dist
-    order = np.lexsort((dist, t))
+    d = np.asarray(dist, dtype=np.int64)
+    span = int(d.max()) - int(d.min()) + 1
+    order = np.argsort(t.astype(np.int64) * span + (d - d.min()), kind="stable")  # by t, then distance
     t_sorted = t[order]
     first = np.ones(len(order), dtype=bool)
     first[1:] = t_sorted[1:] != t_sorted[:-1]
@@ -91,7 +93,11 @@ def match_windowed(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Feat
     # descriptor distances of the candidates in the window only
     vq, vk = np.nonzero(valid)
     dist = np.full(valid.shape, 10_000, dtype=np.int64)
-    dist[vq, vk] = hamming(desc[vq], feats.desc[idx_c[vq, vk]])
+    # (np.take: the same rows as fancy indexing, several times faster for these 2-D gathers)
+    x = np.bitwise_xor(np.take(np.ascontiguousarray(desc).view(np.uint64), vq, axis=0),
+                       np.take(np.ascontiguousarray(feats.desc).view(np.uint64), idx_c[vq, vk], axis=0))
+    c = np.bitwise_count(x)
+    dist[vq, vk] = c[:, 0].astype(np.int64) + c[:, 1] + c[:, 2] + c[:, 3]
     order = np.argsort(dist, axis=1)
     rows = np.arange(len(uv))
     best = dist[rows, order[:, 0]]
@@ -173,4 +179,6 @@ def orientation_consistent(angle_q: NDArray[np.float32], angle_t: NDArray[np.flo
     counts = np.bincount(b, minlength=bins)
     top = np.argsort(-counts)[:keep]
     top = top[counts[top] >= 0.1 * counts[top[0]]]
-    return np.isin(b, top)
+    kept = np.zeros(bins, dtype=bool)
+    kept[top] = True
+    return kept[b]

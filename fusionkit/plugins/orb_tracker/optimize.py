@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
@@ -36,6 +37,13 @@ CHI2_2DOF = 5.991
 def orthonormalize(T: Arr) -> Arr:
     """``T`` with its rotation block projected back onto SO(3) (SVD): products of poses drift off it."""
     out = np.array(T, dtype=float, copy=True)
+    if out.ndim == 2:  # one pose (the common case): cv2's SVD, without numpy's per-call overhead
+        _, U, Vt = cv2.SVDecomp(out[:3, :3])
+        R = U @ Vt
+        if np.linalg.det(R) < 0:
+            R = (U * np.array([1.0, 1.0, -1.0])) @ Vt
+        out[:3, :3] = R
+        return out
     U, _, Vt = np.linalg.svd(out[..., :3, :3])
     D = np.ones(U.shape[:-1])
     D[..., -1] = np.sign(np.linalg.det(U @ Vt))
@@ -76,52 +84,65 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
     ``r = pi(X_c) - uv`` is ``J_pi(X_c) @ [I | -hat(X_c)]``.
     Returns the optimized pose and the inlier mask.
     """
-    T = T_c_w.copy()
+    T = np.array(T_c_w, dtype=np.float64, copy=True)
     n = len(X_w)
     inlier = np.ones(n, dtype=bool)
     if n < 4:
         return T, np.zeros(n, dtype=bool)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     delta2 = CHI2_2DOF
-    u0, v0 = np.ascontiguousarray(uv[:, 0]), np.ascontiguousarray(uv[:, 1])
-    Ju = np.zeros((n, 6))
-    Jv = np.zeros((n, 6))
+    Xh = np.ones((4, n))  # homogeneous world points as rows: one product gives the camera coordinates
+    Xh[:3] = np.asarray(X_w, dtype=np.float64).T
+    f = np.array([[fx], [fy]])
+    c0 = np.array([[cx], [cy]]) - uv.T  # r = f * (x/z, y/z) + c0
+    isig2 = np.ascontiguousarray(inv_sigma2, dtype=np.float64)
+    # The Jacobian rows of the u and v residuals of a point are (fx/z) Bu and (fy/z) Bv with
+    #   Bu = [1, 0, -x', -x'y, z + x'x, -y],  Bv = [0, 1, -y', -y'y - z, y'x, x]   (x' = x/z, y' = y/z),
+    # which is J_pi(X_c) @ [I | -hat(X_c)] written out; B holds them as (6, {u, v}, n).
+    B = np.zeros((6, 2, n))
+    B[0, 0] = 1.0
+    B[1, 1] = 1.0
+    Bf = B.reshape(6, 2 * n)
+    damp = 1e-9 * np.eye(6)
     for _round in range(rounds):
+        w_in = isig2 * inlier
         for _ in range(iterations):
             R, t = T[:3, :3], T[:3, 3]
-            Xc = X_w @ R.T + t
-            x, y = Xc[:, 0], Xc[:, 1]
-            z = np.maximum(Xc[:, 2], 1e-6)
+            Xc = T[:3] @ Xh
+            x, y = Xc[0], Xc[1]
+            z = np.maximum(Xc[2], 1e-6)
             iz = 1.0 / z
-            ru = fx * x * iz + cx - u0
-            rv = fy * y * iz + cy - v0
-            e2 = (ru * ru + rv * rv) * inv_sigma2
-            # Huber IRLS weight on the whitened error; outliers weigh nothing
-            w = inv_sigma2 * inlier
-            big = e2 > delta2
-            w[big] *= np.sqrt(delta2 / e2[big])
-            # rows of J = J_pi(X_c) @ [I | -hat(X_c)], in closed form
-            a = fx * iz
-            c = -a * x * iz
-            d = fy * iz
-            e = -d * y * iz
-            Ju[:, 0], Ju[:, 2], Ju[:, 3], Ju[:, 4], Ju[:, 5] = a, c, c * y, a * z - c * x, -a * y
-            Jv[:, 1], Jv[:, 2], Jv[:, 3], Jv[:, 4], Jv[:, 5] = d, e, e * y - d * z, -e * x, d * x
-            wu = Ju * w[:, None]
-            wv = Jv * w[:, None]
-            H = wu.T @ Ju + wv.T @ Jv
-            g = wu.T @ ru + wv.T @ rv
-            try:
-                dx = -np.linalg.solve(H + 1e-9 * np.eye(6), g)
-            except np.linalg.LinAlgError:
-                break
-            dR = exp_so3(dx[3:])
-            T[:3, :3] = dR @ R
+            N = Xc[:2] * iz
+            res = N * f + c0
+            e2 = np.einsum("ij,ij->j", res, res) * isig2
+            # Huber IRLS weight on the whitened error (sqrt(delta2 / e2) beyond delta2); outliers weigh nothing
+            w = w_in * np.minimum(1.0, np.sqrt(delta2 / np.maximum(e2, 1e-300)))
+            np.negative(N, out=B[2])
+            np.multiply(N, y, out=B[3])
+            B[3, 1] += z
+            np.negative(B[3], out=B[3])
+            np.multiply(N, x, out=B[4])
+            B[4, 0] += z
+            np.negative(y, out=B[5, 0])
+            B[5, 1] = x
+            wz = w * iz
+            H = (Bf * ((f * f) * (wz * iz)).ravel()) @ Bf.T  # sum of w J^T J
+            g = Bf @ (res * f * wz).ravel()  # sum of w J^T r
+            # 6x6 normal equations by Cholesky (cv2: a fraction of numpy's per-call cost at this size)
+            solved, sol = cv2.solve(H + damp, g.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
+            if not solved:
+                try:
+                    sol = np.linalg.solve(H + damp, g)
+                except np.linalg.LinAlgError:
+                    break
+            dx = -sol.ravel()
+            dR = cv2.Rodrigues(dx[3:])[0]  # exp_so3
             T[:3, 3] = dR @ t + dx[:3]
+            T[:3, :3] = dR @ R
             if float(dx @ dx) < 1e-12:
                 break
         uvp, z = project_points(T, X_w, K)
-        e2 = ((uvp - uv) ** 2).sum(1) * inv_sigma2
+        e2 = ((uvp - uv) ** 2).sum(1) * isig2
         previous, inlier = inlier, (e2 < CHI2_2DOF) & (z > 0)
         if inlier.sum() < 6:
             break

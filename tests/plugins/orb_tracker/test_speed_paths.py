@@ -1,0 +1,100 @@
+"""The tracker's fast paths against plain reference implementations on synthetic data: the window
+matcher and grid bucketing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fusionkit.plugins.orb_tracker.features import Features, bucket_keypoints, hamming
+from fusionkit.plugins.orb_tracker.matching import match_windowed, unique_best
+
+
+def _reference_match(uv: np.ndarray, desc: np.ndarray, feats: Features, radius: np.ndarray,
+                     oct_lo: np.ndarray, oct_hi: np.ndarray, max_dist: int, ratio: float,
+                     available: np.ndarray | None, ratio_same_level: bool) -> set[tuple[int, int]]:
+    """Every keypoint tested against every query, one query at a time: of the 24 nearest keypoints (any
+    octave), those in the window and the octave range."""
+    qs, ts, ds = [], [], []
+    for i in range(len(uv)):
+        d2 = ((feats.un - uv[i]) ** 2).sum(1)
+        nearest = np.zeros(len(d2), dtype=bool)
+        nearest[np.argsort(d2, kind="stable")[:24]] = True
+        cand = np.flatnonzero(nearest & (d2 <= radius[i] ** 2) & (feats.octave >= oct_lo[i])
+                              & (feats.octave <= oct_hi[i]))
+        if available is not None:
+            cand = cand[available[cand]]
+        if len(cand) == 0:
+            continue
+        dist = hamming(np.broadcast_to(desc[i], (len(cand), 32)), feats.desc[cand])
+        order = np.lexsort((d2[cand], dist))
+        best = dist[order[0]]
+        if len(cand) > 1:
+            second = dist[order[1]]
+            same = feats.octave[cand[order[0]]] == feats.octave[cand[order[1]]]
+            if not best < ratio * second and (same or not ratio_same_level):
+                continue
+        if best <= max_dist:
+            qs.append(i)
+            ts.append(int(cand[order[0]]))
+            ds.append(int(best))
+    q, t, _ = unique_best(np.array(qs, np.intp), np.array(ts, np.intp), np.array(ds, np.int64))
+    return set(zip(q.tolist(), t.tolist(), strict=True))
+
+
+@pytest.mark.parametrize("seed,ratio,same_level,use_available", [(0, 0.8, True, True), (1, np.inf, False, False),
+                                                                 (2, 0.9, False, True)])
+def test_grid_matcher_equals_the_brute_force_reference(seed: int, ratio: float, same_level: bool,
+                                                       use_available: bool) -> None:
+    rng = np.random.default_rng(seed)
+    n, m = 1000, 700
+    un = rng.uniform([-20.0, -10.0], [770.0, 490.0], (n, 2))  # undistorted pixels run past the image
+    octave = rng.choice(8, n, p=np.array([0.3, 0.2, 0.15, 0.1, 0.08, 0.07, 0.05, 0.05])).astype(np.int32)
+    base = rng.integers(0, 256, (n, 32), dtype=np.uint8)
+    feats = Features(un, un, octave, np.ones(n, np.float32), base)
+    # queries: noisy copies of some keypoints (with flipped descriptor bits), and unrelated ones
+    src = rng.choice(n, m, replace=False)
+    uv = un[src] + rng.normal(0.0, 3.0, (m, 2))
+    uv[: m // 5] = rng.uniform([0.0, 0.0], [752.0, 480.0], (m // 5, 2))
+    desc = base[src].copy()
+    flips = rng.random((m, 32, 8)) < 0.08
+    desc ^= np.packbits(flips, axis=2).reshape(m, 32)
+    octq = octave[src].astype(np.int64)
+    radius = 4.0 * 1.2 ** octq * rng.choice([1.0, 4.0, 15.0], m)
+    available = rng.random(n) > 0.2 if use_available else None
+    q, t = match_windowed(uv, desc, feats, radius, oct_lo=octq - 1, oct_hi=octq + 1, max_dist=100, ratio=ratio,
+                          available=available, ratio_same_level=same_level)
+    got = set(zip(q.tolist(), t.tolist(), strict=True))
+    want = _reference_match(uv, desc, feats, radius, octq - 1, octq + 1, 100, ratio, available, same_level)
+    assert len(want) > 200  # the case is not trivial
+    assert got == want
+
+
+def test_grid_matcher_empty_inputs() -> None:
+    feats = Features(np.array([[10.0, 10.0]]), np.array([[10.0, 10.0]]), np.zeros(1, np.int32),
+                     np.ones(1, np.float32), np.zeros((1, 32), np.uint8))
+    q, t = match_windowed(np.zeros((0, 2)), np.zeros((0, 32), np.uint8), feats, np.zeros(0))
+    assert len(q) == len(t) == 0
+    q, t = match_windowed(np.array([[11.0, 10.0]]), np.zeros((1, 32), np.uint8), feats, np.array([2.0]))
+    assert q.tolist() == [0] and t.tolist() == [0]
+    q, _ = match_windowed(np.array([[14.0, 10.0]]), np.zeros((1, 32), np.uint8), feats, np.array([2.0]))
+    assert len(q) == 0  # outside the window
+
+
+def test_bucketing_keeps_the_strongest_of_each_cell_then_the_strongest_left() -> None:
+    rng = np.random.default_rng(3)
+    xy = rng.uniform([0.0, 0.0], [752.0, 480.0], (1200, 2))
+    xy[:400] = rng.uniform([0.0, 0.0], [90.0, 60.0], (400, 2))  # one crowded corner
+    resp = np.round(rng.uniform(0, 1, 1200), 2).astype(np.float32)  # with ties
+    keep = bucket_keypoints(xy, resp, 1000, 752, 480, 16, 8)
+    assert len(keep) == 1000 and np.all(np.diff(keep) > 0)
+    cell = (np.minimum(xy[:, 1] * 8 / 480, 7).astype(int) * 16 + np.minimum(xy[:, 0] * 16 / 752, 15).astype(int))
+    quota = -(-1000 // 128)
+    first = []  # reference: the quota strongest of each cell (ties by index) ...
+    for c in range(128):
+        idx = np.flatnonzero(cell == c)
+        first += idx[np.argsort(-resp[idx], kind="stable")[:quota]].tolist()
+    rest = np.setdiff1d(np.arange(1200), first)  # ... then the strongest of the rest
+    fill = rest[np.argsort(-resp[rest], kind="stable")[: 1000 - len(first)]]
+    assert len(first) < 1000
+    assert keep.tolist() == sorted(first + fill.tolist())
