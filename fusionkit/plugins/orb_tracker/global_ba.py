@@ -7,8 +7,8 @@ bundle adjustment on the fused map then puts every segment back at the scale its
 loop's shared points ask for.  The first keyframe is held (6 DoF); the scale is left to the data.
 
 The heavy lifting is :func:`fusionkit.plugins.orb_tracker.mapping.bundle_adjust` (the local BA's
-Schur-complement Levenberg-Marquardt) over all keyframes; bad observations are only removed when the
-optimisation has converged far enough (chi-square 5.991 after the last iteration).
+Schur-complement Levenberg-Marquardt) over all keyframes; as there, observations whose chi-square
+exceeds 5.991 after the last iteration are removed (``remove_outliers``).
 """
 
 from __future__ import annotations
