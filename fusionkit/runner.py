@@ -233,7 +233,9 @@ def run_pipeline(
             raise InputError(f"{source}: the recording's calibration has no frame {missing[0]!r} "
                              f"(input.frames expects it)")
         profiler = Profiler(enabled=profile)
-        router = Router(graph, profiler=profiler, tree=tree, output_dir=out)
+        get_calibration = getattr(reader, "calibration", None)  # optional: readers of calibrated recordings
+        calibration = get_calibration() if callable(get_calibration) else None
+        router = Router(graph, profiler=profiler, tree=tree, output_dir=out, calibration=calibration)
         result.router = router
         if cfg.output.trajectory is not None:
             if out is not None:

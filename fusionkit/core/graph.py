@@ -232,7 +232,8 @@ class Router:
     """
 
     def __init__(self, graph: Graph, *, profiler: Profiler | None = None,
-                 tree: TransformTree | None = None, output_dir: Path | None = None) -> None:
+                 tree: TransformTree | None = None, output_dir: Path | None = None,
+                 calibration: Any = None) -> None:
         self.graph = graph
         self.profiler = profiler if profiler is not None else Profiler(enabled=False)
         self.tree = tree if tree is not None else graph.tree
@@ -247,7 +248,7 @@ class Router:
         self.instances: dict[str, Node] = {}
         self._subs: dict[str, list[tuple[str, Node, str]]] = {}
         for n in graph.nodes:
-            ctx = NodeContext(n.name, self._emitter(n), self.tree, self.profiler, output_dir)
+            ctx = NodeContext(n.name, self._emitter(n), self.tree, self.profiler, output_dir, calibration)
             self.contexts[n.name] = ctx
             self.instances[n.name] = n.cls(n.name, n.config, ctx)
         for sname, subs in graph.subscribers.items():

@@ -38,10 +38,12 @@ class NodeContext:
     ``emit(port, record)`` publishes on the stream wired to that output port.  ``counters`` is a
     plain dict the node may fill with integers (saturated samples, rejected updates, ...); the
     pipeline copies it into ``run.json``.  ``output_dir`` is the run directory (None for in-memory
-    runs): sinks write their files there.
+    runs): sinks write their files there.  ``calibration`` is what the recording's reader says about
+    its sensors (a :class:`fusionkit.io.calibration.Calibration`: camera intrinsics, IMU noise), or
+    None when the reader has none; a node configured without a calibration may take it from there.
     """
 
-    __slots__ = ("_emit", "counters", "log", "name", "output_dir", "profiler", "tree")
+    __slots__ = ("_emit", "calibration", "counters", "log", "name", "output_dir", "profiler", "tree")
 
     def __init__(
         self,
@@ -50,9 +52,11 @@ class NodeContext:
         tree: TransformTree | None = None,
         profiler: Profiler | None = None,
         output_dir: Path | None = None,
+        calibration: Any = None,
     ) -> None:
         self.name = name
         self.output_dir = output_dir
+        self.calibration = calibration
         self._emit = emit
         self.tree = tree if tree is not None else TransformTree()
         self.profiler = profiler if profiler is not None else Profiler(enabled=False)

@@ -4,7 +4,9 @@ Optional inputs: ``prior`` (poses, e.g. IMU dead reckoning or the fusion graph) 
 (velocities); either gives the motion model the camera's relative motion between two frames.  ``control``
 takes :class:`~fusionkit.core.types.PosePrior` feedback (the fusion graph's prediction of the camera in
 this tracker's own map, in map units; used first).  After a map reset the poses carry a new frame id
-(``<world_frame>_<k>`` for the k-th new map), so that a consumer can tell the maps apart.
+(``<world_frame>_<k>`` for the k-th new map), so that a consumer can tell the maps apart.  Without
+``camera.intrinsics`` in the configuration, the camera of the first frame is taken from the recording's
+calibration (``NodeContext.calibration``).
 """
 
 from __future__ import annotations
@@ -48,19 +50,44 @@ class OrbTracker:
         self.camera = CameraModel.from_config(config.camera)
         self.T_body_cam = np.asarray(config.T_body_cam, dtype=float) if config.T_body_cam is not None else None
         self.tracker: Tracker | None = None
-        if self.camera is None:
-            ctx.log.warning("%s: camera.intrinsics is not set: every frame is reported 'lost' until the "
-                            "node is configured with a calibration", name)
-        else:
-            self.tracker = Tracker(config, self.camera, task=ctx.task, record=self._record_task)
-            if config.map_load is not None:
-                self._load_map(config.map_load)
+        self._camera_looked_up = self.camera is not None
+        if self.camera is not None:
+            self._start_tracker()
         self._t_last: int | None = None
         self._last_state = INITIALIZING
         self._T_w_c_last = np.eye(4)
         self._prior_poses: deque[tuple[int, Arr]] = deque(maxlen=400)
         self._prior_twists: deque[tuple[int, Arr, Arr]] = deque(maxlen=400)
         self._control_poses: deque[tuple[int, Arr]] = deque(maxlen=400)  # T_map_cam, map units
+
+    def _start_tracker(self) -> None:
+        assert self.camera is not None
+        self.tracker = Tracker(self.c, self.camera, task=self.ctx.task, record=self._record_task)
+        if self.c.map_load is not None:
+            self._load_map(self.c.map_load)
+
+    def _camera_from_recording(self, frame: CameraFrame) -> None:
+        """No intrinsics configured: take the camera of the first frame from the recording's calibration
+        (EuRoC sensor.yaml, KITTI calib.txt, a bag's calibration files), if the reader has it."""
+        cams = getattr(self.ctx.calibration, "cameras", None) or {}
+        cam = cams.get(frame.camera_id) or cams.get(frame.frame_id)
+        if cam is None:
+            known = ", ".join(sorted(cams)) or "none"
+            self.ctx.log.warning("%s: camera.intrinsics is not set and the recording's calibration has no camera "
+                                 "%r (cameras: %s): every frame is reported 'lost'", self.name, frame.camera_id,
+                                 known)
+            return
+        try:
+            self.camera = CameraModel.from_calibration(cam)
+        except ValueError as exc:
+            self.ctx.log.warning("%s: camera %r of the recording's calibration cannot be used (%s): every frame "
+                                 "is reported 'lost'", self.name, frame.camera_id, exc)
+            return
+        self.ctx.log.info("%s: camera %r from the recording's calibration: %s, intrinsics %s, distortion %s",
+                          self.name, frame.camera_id, self.camera.model,
+                          self.camera.config()["intrinsics"], self.camera.config()["distortion"])
+        self.ctx.count("camera_from_recording")
+        self._start_tracker()
 
     def _record_task(self, task: str, start_s: float, duration_s: float) -> None:
         """Back-end timings, appended as records of their own.
@@ -115,6 +142,9 @@ class OrbTracker:
             self.ctx.count("frames_unreadable")
             self._emit(record.t_ns, LOST)
             return
+        if not self._camera_looked_up:
+            self._camera_looked_up = True
+            self._camera_from_recording(record)
         if self.tracker is None:
             self.ctx.count("frames_without_calibration")
             self._emit(record.t_ns, LOST)
