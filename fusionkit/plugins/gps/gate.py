@@ -16,27 +16,22 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import block_diag
-from scipy.special import gammaincinv
+
+from fusionkit.core.filters.base import chi2_gate
 
 if TYPE_CHECKING:
     from filterpy.kalman import KalmanFilter
 
 F = NDArray[np.float64]
 
-__all__ = ["PositionGate", "chi2_quantile"]
-
-
-def chi2_quantile(probability: float, dof: int) -> float:
-    """The chi-square quantile ``chi2.ppf(probability, dof)``, as ``2 P^-1(dof / 2, probability)`` (the
-    inverse regularized lower incomplete gamma function; ``scipy.special`` does not load ``scipy.stats``)."""
-    return float(2.0 * gammaincinv(0.5 * dof, probability))
+__all__ = ["PositionGate"]
 
 
 class PositionGate:
     """Accepts or rejects each fix against the track so far (no I/O)."""
 
     def __init__(self, probability: float, accel_sigma_m_s2: float) -> None:
-        self.threshold = chi2_quantile(probability, 3)
+        self.threshold = chi2_gate(3, probability)
         self.accel_sigma = accel_sigma_m_s2
         self.kf: KalmanFilter | None = None
         self.t_ns: int | None = None

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from fusionkit.plugins.gps.gate import PositionGate, chi2_quantile
+from fusionkit.core.filters.base import chi2_gate
+from fusionkit.plugins.gps.gate import PositionGate
 from fusionkit.plugins.pedometer.detector import DetectorParams, StepDetector
 
 HEAVY = ["filterpy", "scipy.stats", "scipy.signal"]
@@ -40,8 +41,9 @@ def test_plugin_import_loads_no_heavy_module(module: str) -> None:
 
 @pytest.mark.parametrize("dof", [1, 2, 3, 6])
 @pytest.mark.parametrize("p", [0.5, 0.95, 0.99, 0.999, 0.9999])
-def test_chi2_quantile_equals_scipy_stats(p: float, dof: int) -> None:
-    assert chi2_quantile(p, dof) == pytest.approx(float(chi2.ppf(p, dof)), rel=1e-12)
+def test_gate_quantile_equals_scipy_stats(p: float, dof: int) -> None:
+    # the gate uses the filters' chi2_gate, which needs scipy.special only
+    assert chi2_gate(dof, p) == pytest.approx(float(chi2.ppf(p, dof)), rel=1e-12)
 
 
 def test_gate_and_detector_still_work_after_lazy_import() -> None:
