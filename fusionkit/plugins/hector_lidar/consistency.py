@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from fusionkit.plugins.hector_lidar.grid import ray_cells
 from fusionkit.plugins.hector_lidar.matcher import transform_points
 
 __all__ = ["MapConflict", "map_conflict"]
@@ -53,19 +54,6 @@ class MapConflict:
     conflicting: int
     observed: int
     blocks: int
-
-
-def _ray_cells(o: FloatArray, e: FloatArray, nx: int) -> tuple[IntArray, IntArray]:
-    """Flat indices of the cells the rays ``o -> e`` (cell units) pass before their ends, and of the ends."""
-    d = e - o
-    steps = np.maximum(np.ceil(np.abs(d).max(axis=1)).astype(np.intp), 1)
-    starts = np.cumsum(steps) - steps
-    k = np.arange(int(steps.sum()), dtype=np.float64) - np.repeat(starts, steps)
-    sd = d / steps[:, None]
-    px = o[0] + np.repeat(sd[:, 0], steps) * k
-    py = o[1] + np.repeat(sd[:, 1], steps) * k
-    ec = np.floor(e).astype(np.intp)
-    return py.astype(np.intp) * nx + px.astype(np.intp), ec[:, 1] * nx + ec[:, 0]
 
 
 def map_conflict(poses: FloatArray, points: list[FloatArray], sensor_xy: FloatArray | None = None,
@@ -102,7 +90,7 @@ def map_conflict(poses: FloatArray, points: list[FloatArray], sensor_xy: FloatAr
         for i in np.flatnonzero(block == b):
             if len(ends[i]) == 0:
                 continue
-            f, h = _ray_cells((origins[i] - lo) / res_m, (ends[i] - lo) / res_m, nx)
+            f, h = ray_cells((origins[i] - lo) / res_m, (ends[i] - lo) / res_m, nx)
             free_b.append(f)
             hit_b.append(h)
         h_all = np.concatenate(hit_b) if hit_b else np.zeros(0, np.intp)

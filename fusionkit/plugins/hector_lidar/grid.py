@@ -13,9 +13,27 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
-__all__ = ["GridLevel", "MultiResGrid", "bilinear_with_gradient", "logit"]
+__all__ = ["GridLevel", "MultiResGrid", "bilinear_with_gradient", "logit", "ray_cells"]
 
 FloatArray = NDArray[np.float64]
+
+
+def ray_cells(o: FloatArray, e: FloatArray, nx: int,
+              dtype: type[np.floating] = np.float64) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Flat indices (row-major, ``nx`` columns) of the cells the rays ``o`` (2,) -> ``e`` (N, 2) pass
+    before their ends, and of their end cells; coordinates in cell units, all >= 0.
+
+    Sample ``j`` of a ray with ``n`` steps sits at ``o + d * j / n``, ``j = 0..n-1``, computed in ``dtype``
+    (float32 is exact enough below 2^24 cells and halves the memory of long rays)."""
+    d = e - o
+    steps = np.maximum(np.ceil(np.abs(d).max(axis=1)).astype(np.intp), 1)
+    starts = np.cumsum(steps) - steps
+    k = np.arange(int(steps.sum()), dtype=dtype) - np.repeat(starts.astype(dtype), steps)
+    step_d = (d / steps[:, None]).astype(dtype)
+    px = dtype(o[0]) + np.repeat(step_d[:, 0], steps) * k
+    py = dtype(o[1]) + np.repeat(step_d[:, 1], steps) * k
+    ends = np.floor(e).astype(np.intp)
+    return py.astype(np.intp) * nx + px.astype(np.intp), ends[:, 1] * nx + ends[:, 0]  # >= 0: truncation floors
 
 
 def logit(p: float) -> float:
@@ -132,17 +150,8 @@ class GridLevel:
         nx = self.logodds.shape[1]
         o = (origin_xy - self.origin) / self.res
         e = (end_xy - self.origin) / self.res
-        d = e - o
-        steps = np.maximum(np.ceil(np.abs(d).max(axis=1)).astype(np.intp), 1)
-        starts = np.cumsum(steps) - steps
-        # sample j of a ray with n steps sits at o + d * j / n, j = 0..n-1 (float32: cells < 2^24)
-        k = np.arange(int(steps.sum()), dtype=np.float32) - np.repeat(starts.astype(np.float32), steps)
-        step_d = (d / steps[:, None]).astype(np.float32)
-        px = np.float32(o[0]) + np.repeat(step_d[:, 0], steps) * k
-        py = np.float32(o[1]) + np.repeat(step_d[:, 1], steps) * k
-        free_idx = py.astype(np.intp) * nx + px.astype(np.intp)  # coordinates are >= 0: truncation floors
-        occ_cells = np.floor(e[hit]).astype(np.intp)
-        occ_idx = occ_cells[:, 1] * nx + occ_cells[:, 0]
+        free_idx, end_idx = ray_cells(o, e, nx, np.float32)
+        occ_idx = end_idx[hit]
         flat = self.logodds.reshape(-1)
         # Each cell changes once per update, a hit winning over a pass.  ``flat[i] = f(flat[i])`` with
         # repeated indices writes the same value for every repeat, so no sorting is needed; the hit
