@@ -291,9 +291,11 @@ class RpeResult:
 
     @property
     def trans_pct_of_length(self) -> float:
-        """Mean translation error per metre of reference path over the segments, %."""
-        ok = self.ref_length_m > 0
-        return float(np.mean(self.trans_m[ok] / self.ref_length_m[ok]) * 100.0) if ok.any() else float("nan")
+        """Translation error per metre of reference path, %: the segments' errors over their path lengths,
+        summed (a length-weighted mean), so that segments of a standing start, with next to no path,
+        cannot blow it up (a per-segment mean of ratios printed 4e11 % there)."""
+        total = float(np.sum(self.ref_length_m))
+        return float(np.sum(self.trans_m) / total * 100.0) if total > 0 else float("nan")
 
 
 def _relative(P: Poses, i: NDArray[np.intp], j: NDArray[np.intp]) -> tuple[Mat, Mat]:

@@ -95,8 +95,21 @@ def test_scale_error_drift_and_rpe_percent_on_a_known_scale(circle: Any, transfo
     assert res.drift.path_length_m == pytest.approx(20.0, rel=1e-3)  # 20 s at 1 m/s
     # RPE of 2 m chords on the 10 % larger circle: the error is 10 % of each chord
     r = res.rpes[0]
-    assert r.trans_pct_of_length == pytest.approx(10.0 * np.mean(
-        np.linalg.norm(ref.p_m[r.pairs[:, 1]] - ref.p_m[r.pairs[:, 0]], axis=1) / r.ref_length_m), rel=1e-6)
+    assert r.trans_pct_of_length == pytest.approx(10.0 * np.sum(
+        np.linalg.norm(ref.p_m[r.pairs[:, 1]] - ref.p_m[r.pairs[:, 0]], axis=1)) / np.sum(r.ref_length_m), rel=1e-6)
+
+
+def test_rpe_percent_is_not_blown_up_by_a_standing_start(circle: Any) -> None:
+    ref = circle(10.0, 50.0)
+    t = (ref.t_ns - ref.t_ns[0]) / 1e9
+    still = t < 3.0  # the wearer stands for 3 s: the truth moves by micrometres (mocap noise)
+    p_ref = ref.p_m.copy()
+    p_ref[still] = p_ref[int(np.argmax(~still))] + 1e-9 * np.arange(int(still.sum()))[:, None]
+    ref = Trajectory(ref.t_ns, p_ref, ref.quat_xyzw)
+    est = Trajectory(ref.t_ns, p_ref + 0.001 * np.sin(np.arange(len(t)))[:, None], ref.quat_xyzw)  # 1 mm jitter
+    r = evaluate(est, ref, EvalOptions(align="se3", deltas=(DeltaSpec(1, "s"),))).rpes[0]
+    # about 1 mm of error per 1 m of path on the moving part; a mean of ratios would give ~1e8 %
+    assert 0.01 < r.trans_pct_of_length < 1.0
 
 
 def test_drift_of_a_constant_velocity_error(circle: Any) -> None:
