@@ -6,6 +6,7 @@ keyframe of the map and the new keyframe itself are kept."""
 from __future__ import annotations
 
 from collections.abc import Callable
+from itertools import chain
 
 import numpy as np
 
@@ -15,29 +16,36 @@ __all__ = ["cull_keyframes", "is_redundant"]
 
 
 def is_redundant(smap: SlamMap, kf: Keyframe, ratio: float = 0.9, min_observers: int = 3) -> bool:
-    """Whether ``ratio`` of the keyframe's points are seen by ``min_observers`` others at a similar scale."""
+    """Whether ``ratio`` of the keyframe's points are seen by ``min_observers`` others at a similar scale.
+
+    The observations of the points with more than ``min_observers`` of them are gathered into flat arrays
+    (keyframe id, keypoint index, owning point) and counted at once; the same count as a loop over them."""
     idx = np.flatnonzero(kf.point_ids >= 0)
     pids = kf.point_ids[idx]
     ok = smap.valid[pids]
     idx, pids = idx[ok], pids[ok]
     if len(idx) == 0:
         return False
-    redundant = 0
-    for i, pid in zip(idx.tolist(), pids.tolist(), strict=True):
-        obs = smap.obs[pid]
-        if len(obs) <= min_observers:
+    n_obs = smap.n_obs(pids)
+    many = n_obs > min_observers
+    if not many.any():
+        return False
+    obs = list(map(smap.obs.__getitem__, pids[many].tolist()))
+    counts = n_obs[many]
+    total = int(counts.sum())
+    kids = np.fromiter(chain.from_iterable(obs), dtype=np.int64, count=total)  # a dict iterates its keys
+    kp = np.fromiter(chain.from_iterable(map(dict.values, obs)), dtype=np.int64, count=total)
+    owner = np.repeat(np.arange(len(obs)), counts)
+    level = kf.feats.octave[idx[many]].astype(np.int64)
+    octave = np.full(total, np.iinfo(np.int64).max)  # observations that cannot count stay above any level
+    for kid in np.unique(kids).tolist():
+        other = smap.keyframes.get(kid)
+        if kid == kf.id or other is None or other.bad:
             continue
-        level = int(kf.feats.octave[i])
-        n = 0
-        for kid, j in obs.items():
-            if kid == kf.id:
-                continue
-            other = smap.keyframes.get(kid)
-            if other is not None and not other.bad and int(other.feats.octave[j]) <= level + 1:
-                n += 1
-                if n >= min_observers:
-                    redundant += 1
-                    break
+        sel = np.flatnonzero(kids == kid)
+        octave[sel] = other.feats.octave[kp[sel]]
+    seen = np.bincount(owner[octave <= level[owner] + 1], minlength=len(obs))
+    redundant = int(np.count_nonzero(seen >= min_observers))
     return redundant > ratio * len(idx)
 
 

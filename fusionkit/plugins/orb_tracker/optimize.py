@@ -255,39 +255,6 @@ def _huber(e2: Arr, delta: float) -> tuple[Arr, Arr]:
     return cost, w
 
 
-def _obs_residuals(P: Arr, X: Arr, okf: NDArray[np.intp], opt: NDArray[np.intp], uv: Arr, isg: Arr,
-                   K: Arr) -> tuple[Arr, Arr]:
-    """Whitened residuals (m, 2) and camera-frame points (m, 3) of the observations."""
-    R = P[okf, :3, :3]
-    Xc = (R @ X[opt][:, :, None])[:, :, 0] + P[okf, :3, 3]
-    z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
-    r = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2] - uv[:, 0], K[1, 1] * Xc[:, 1] / z + K[1, 2] - uv[:, 1]], 1)
-    return r * isg[:, None], Xc
-
-
-def _obs_jacobians(P: Arr, Xc: Arr, okf: NDArray[np.intp], isg: Arr, K: Arr) -> tuple[Arr, Arr]:
-    """The observations' whitened Jacobians in closed form: pose ``J_c`` (m, 2, 6; left update
-    ``[rho | phi]``) and point ``J_p`` (m, 2, 3), at the camera-frame points ``Xc``."""
-    R = P[okf, :3, :3]
-    x, y = Xc[:, 0], Xc[:, 1]
-    z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
-    iz = 1.0 / z
-    # whitened d(pi)/d(Xc) = [[a, 0, c], [0, d, e]]; d(Xc)/d(rho, phi) = [I | -hat(Xc)]
-    a = K[0, 0] * iz * isg
-    c = -a * x * iz
-    d = K[1, 1] * iz * isg
-    e = -d * y * iz
-    Jc = np.empty((len(okf), 2, 6))
-    Jc[:, 0, 0], Jc[:, 0, 1], Jc[:, 0, 2] = a, 0.0, c
-    Jc[:, 0, 3], Jc[:, 0, 4], Jc[:, 0, 5] = c * y, a * z - c * x, -a * y
-    Jc[:, 1, 0], Jc[:, 1, 1], Jc[:, 1, 2] = 0.0, d, e
-    Jc[:, 1, 3], Jc[:, 1, 4], Jc[:, 1, 5] = e * y - d * z, -e * x, d * x
-    Jp = np.empty((len(okf), 2, 3))
-    Jp[:, 0] = a[:, None] * R[:, 0] + c[:, None] * R[:, 2]
-    Jp[:, 1] = d[:, None] * R[:, 1] + e[:, None] * R[:, 2]
-    return Jc, Jp
-
-
 #: above this many entries (6 x free keyframes by 3 x points) the pose-point block W is kept sparse
 DENSE_W_MAX = 4_000_000
 
@@ -302,7 +269,11 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
     to ``(U - W V^-1 W^T) dc = -g_c + W V^-1 g_p`` (dense, 6 x free keyframes), then
     ``dp = V^-1 (-g_p - W^T dc)``.  Huber weights (delta = sqrt(5.991)) are refreshed every iteration.
 
-    The heavy products are few and large (BLAS on the (6 free keyframes x 3 points) block ``W``, dense
+    The observations are put in keyframe order once, free keyframes first, so that each keyframe's
+    rows are one slice: its camera-frame points and point Jacobians are one product with its rotation,
+    its block of ``U`` one product of its rows, and the pose Jacobians exist only for the free
+    keyframes' rows.  The per-observation 3 x 3 and 6 x 3 blocks are stacked matrix products, and the
+    heavy products are few and large (BLAS on the (6 free keyframes x 3 points) block ``W``, dense
     unless it passes :data:`DENSE_W_MAX` entries, then scipy sparse), so the solver spends little time
     holding the GIL.  Same inputs and outputs as :func:`solve_local_ba_scipy`.
     """
@@ -313,87 +284,119 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
     slot = -np.ones(n_kf, dtype=np.intp)
     slot[free] = np.arange(len(free))
     nf = len(free)
-    okf, opt = prob.obs_kf, prob.obs_pt
-    m = len(okf)
-    s_obs = slot[okf]
-    isg = prob.inv_sigma
+    m = len(prob.obs_kf)
+    # keyframe order: the free keyframes (by slot) first, then the fixed ones
+    rank = np.where(slot >= 0, slot, nf + np.arange(n_kf))
+    order = np.argsort(rank[prob.obs_kf], kind="stable")
+    okf, opt = prob.obs_kf[order], prob.obs_pt[order]
+    uv, isg = prob.uv[order], prob.inv_sigma[order]
+    kf_order = np.argsort(rank, kind="stable")  # keyframe indices in that order
+    kf_bounds = np.searchsorted(rank[okf], rank[kf_order], side="left")
+    kf_bounds = np.append(kf_bounds, m)
+    mc = int(kf_bounds[nf]) if nf else 0  # the free keyframes' observations are rows [0, mc)
+    s_hc, p_hc = slot[okf[:mc]], opt[:mc]
     delta = float(np.sqrt(CHI2_2DOF))
-
-    # observations of free keyframes, sorted by keyframe: each keyframe's rows are one slice
-    hc = np.flatnonzero(s_obs >= 0)
-    hc = hc[np.argsort(s_obs[hc], kind="stable")]
-    s_hc, p_hc = s_obs[hc], opt[hc]
-    bounds = np.searchsorted(s_hc, np.arange(nf + 1))
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     sum_by_point = csr_matrix((np.ones(m), (opt, np.arange(m))), shape=(n_pt, m))
-    # where each observation's 6 x 3 block of W sits in the (6 nf, 3 n_pt) matrix
-    w_rows = (6 * s_hc[:, None, None] + np.arange(6)[None, :, None]) + np.zeros((1, 1, 3), np.intp)
-    w_cols = (3 * p_hc[:, None, None] + np.arange(3)[None, None, :]) + np.zeros((1, 6, 1), np.intp)
-    w_rows, w_cols = w_rows.ravel(), w_cols.ravel()
+    # where each free observation's 6 x 3 block of W sits in the (6 nf, 3 n_pt) matrix
+    w_rows = ((6 * s_hc[:, None, None] + np.arange(6)[None, :, None]) + np.zeros((1, 1, 3), np.intp)).ravel()
+    w_cols = ((3 * p_hc[:, None, None] + np.arange(3)[None, None, :]) + np.zeros((1, 6, 1), np.intp)).ravel()
     dense = 18 * nf * n_pt <= DENSE_W_MAX
+    w_flat = w_rows * (3 * n_pt) + w_cols
     blk = np.arange(nf)
 
     def as_matrix(blocks: Arr) -> Any:
         if dense:
-            M = np.zeros((6 * nf, 3 * n_pt))
-            M[w_rows, w_cols] = blocks.ravel()
-            return M
+            M = np.zeros(18 * nf * n_pt)
+            M[w_flat] = blocks.ravel()
+            return M.reshape(6 * nf, 3 * n_pt)
         return csr_matrix((blocks.ravel(), (w_rows, w_cols)), shape=(6 * nf, 3 * n_pt))
+
+    def residuals(P: Arr, X: Arr) -> tuple[Arr, Arr]:
+        """Whitened residuals (m, 2) and camera-frame points (m, 3), keyframe by keyframe."""
+        Xw = X[opt]
+        Xc = np.empty((m, 3))
+        for j, k in enumerate(kf_order.tolist()):
+            lo, hi = kf_bounds[j], kf_bounds[j + 1]
+            if hi > lo:
+                np.matmul(Xw[lo:hi], P[k, :3, :3].T, out=Xc[lo:hi])
+                Xc[lo:hi] += P[k, :3, 3]
+        z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+        r = np.empty((m, 2))
+        r[:, 0] = (fx * Xc[:, 0] / z + cx - uv[:, 0]) * isg
+        r[:, 1] = (fy * Xc[:, 1] / z + cy - uv[:, 1]) * isg
+        return r, Xc
 
     def total_cost(r: Arr) -> float:
         return float(_huber((r * r).sum(1), delta)[0].sum())
 
-    r, Xc = _obs_residuals(poses, pts, okf, opt, prob.uv, isg, K)
+    r, Xc = residuals(poses, pts)
     cost = total_cost(r)
     lam = 1e-3
     for _ in range(max_iterations):
         if callable(should_stop) and should_stop():
             break
-        Jc, Jp = _obs_jacobians(poses, Xc, okf, isg, K)
         w = _huber((r * r).sum(1), delta)[1]
-        wJc = Jc * w[:, None, None]
-        wJp = Jp * w[:, None, None]
-        U = np.zeros((nf, 6, 6))
-        gc = np.zeros((nf, 6))
-        for s_i in range(nf):
-            rows = hc[bounds[s_i]: bounds[s_i + 1]]
-            A, wA = Jc[rows].reshape(-1, 6), wJc[rows].reshape(-1, 6)
-            U[s_i] = wA.T @ A
-            gc[s_i] = wA.T @ r[rows].reshape(-1)
-        wJpT = wJp.transpose(0, 2, 1)
+        # whitened d(pi)/d(Xc) = [[a, 0, c], [0, d, e]]; J_p = d(pi)/d(Xc) R; J_c = d(pi)/d(Xc) [I | -hat(Xc)]
+        x, y = Xc[:, 0], Xc[:, 1]
+        z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+        iz = 1.0 / z
+        a = fx * iz * isg
+        c = -a * x * iz
+        d = fy * iz * isg
+        e = -d * y * iz
+        Jpi = np.zeros((m, 2, 3))
+        Jpi[:, 0, 0], Jpi[:, 0, 2], Jpi[:, 1, 1], Jpi[:, 1, 2] = a, c, d, e
+        Jp = np.empty((m, 2, 3))
+        for j, k in enumerate(kf_order.tolist()):
+            lo, hi = kf_bounds[j], kf_bounds[j + 1]
+            np.matmul(Jpi[lo:hi], poses[k, :3, :3], out=Jp[lo:hi])
+        wJpT = (Jp * w[:, None, None]).transpose(0, 2, 1)
         V = np.asarray(sum_by_point @ (wJpT @ Jp).reshape(m, 9)).reshape(n_pt, 3, 3)
         gp = np.asarray(sum_by_point @ (wJpT @ r[:, :, None])[:, :, 0])
-        W_obs = wJc[hc].transpose(0, 2, 1) @ Jp[hc]  # (m_c, 6, 3)
-        Wm: Any = as_matrix(W_obs) if nf else None
+        if nf:
+            xc, yc, zc, ac, cc, dc_, ec = x[:mc], y[:mc], z[:mc], a[:mc], c[:mc], d[:mc], e[:mc]
+            Jc = np.zeros((mc, 2, 6))
+            Jc[:, 0, 0], Jc[:, 0, 2], Jc[:, 0, 3] = ac, cc, cc * yc
+            Jc[:, 0, 4], Jc[:, 0, 5] = ac * zc - cc * xc, -ac * yc
+            Jc[:, 1, 1], Jc[:, 1, 2], Jc[:, 1, 3] = dc_, ec, ec * yc - dc_ * zc
+            Jc[:, 1, 4], Jc[:, 1, 5] = -ec * xc, dc_ * xc
+            wJc = Jc * w[:mc, None, None]
+            U = np.empty((nf, 6, 6))
+            gc = np.empty((nf, 6))
+            for s_i in range(nf):
+                lo, hi = kf_bounds[s_i], kf_bounds[s_i + 1]
+                wA = wJc[lo:hi].reshape(-1, 6)
+                U[s_i] = wA.T @ Jc[lo:hi].reshape(-1, 6)
+                gc[s_i] = wA.T @ r[lo:hi].reshape(-1)
+            W_obs = wJc.transpose(0, 2, 1) @ Jp[:mc]  # (mc, 6, 3)
+            Wm: Any = as_matrix(W_obs)
         while True:
             Vd = V + (lam * np.einsum("nii->ni", V) + 1e-9)[:, :, None] * np.eye(3)
             Vinv = np.linalg.inv(Vd)
             if nf:
-                if dense:  # W V^-1, point by point: (n_pt, 6 nf, 3) @ (n_pt, 3, 3)
-                    Wp = Wm.reshape(6 * nf, n_pt, 3).transpose(1, 0, 2)
-                    Ym = (Wp @ Vinv).transpose(1, 0, 2).reshape(6 * nf, 3 * n_pt)
-                else:
-                    Ym = as_matrix(W_obs @ Vinv[p_hc])
+                Ym = as_matrix(W_obs @ Vinv[p_hc])  # W V^-1, block by block
                 WVW = Ym @ Wm.T
                 S = -(WVW if dense else WVW.toarray())
                 S4 = S.reshape(nf, 6, nf, 6)
                 S4[blk, :, blk, :] += U + (lam * np.einsum("nii->ni", U) + 1e-9)[:, :, None] * np.eye(6)
                 b = -gc.ravel() + Ym @ gp.ravel()
                 try:
-                    dc = np.linalg.solve(S, b).reshape(nf, 6)
+                    dcam = np.linalg.solve(S, b).reshape(nf, 6)
                 except np.linalg.LinAlgError:
-                    dc = np.zeros((nf, 6))
-                rhs = -gp - (Wm.T @ dc.ravel()).reshape(n_pt, 3)
+                    dcam = np.zeros((nf, 6))
+                rhs = -gp - (Wm.T @ dcam.ravel()).reshape(n_pt, 3)
             else:
-                dc = np.zeros((0, 6))
+                dcam = np.zeros((0, 6))
                 rhs = -gp
             dp = np.einsum("nij,nj->ni", Vinv, rhs)
             new_poses = poses.copy()
             for s_i, k in enumerate(free.tolist()):
-                dR = exp_so3(dc[s_i, 3:])
+                dR = exp_so3(dcam[s_i, 3:])
                 new_poses[k, :3, :3] = dR @ poses[k, :3, :3]
-                new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + dc[s_i, :3]
+                new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + dcam[s_i, :3]
             new_pts = pts + dp
-            r_new, Xc_new = _obs_residuals(new_poses, new_pts, okf, opt, prob.uv, isg, K)
+            r_new, Xc_new = residuals(new_poses, new_pts)
             c_new = total_cost(r_new)
             if np.isfinite(c_new) and c_new < cost:
                 converged = (cost - c_new) < 1e-6 * cost
@@ -406,5 +409,6 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                 break
         if converged:
             break
-    ok = ((r * r).sum(1) < CHI2_2DOF) & (Xc[:, 2] > 0)
+    ok = np.empty(m, dtype=bool)
+    ok[order] = ((r * r).sum(1) < CHI2_2DOF) & (Xc[:, 2] > 0)
     return orthonormalize(poses), pts, ok
