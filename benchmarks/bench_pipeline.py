@@ -122,7 +122,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="length of the simulated walk, s")
     ap.add_argument("--pattern", default="circle_in", help="simulator walking pattern")
     ap.add_argument("--blas-threads", type=int, default=1, help="fusionkit run --blas-threads (0: library default)")
-    ap.add_argument("--mapping", default="config", choices=["config", "inline", "thread"],
+    ap.add_argument("--mapping", default="config", choices=["config", "inline", "thread", "pipelined"],
                     help="the tracker's local mapping: as configured, in the tracking thread, or its own thread")
     ap.add_argument("--mapping-lag", type=int, default=None,
                     help="the tracker's mapping_max_lag_keyframes (thread mode: 0 = a new keyframe waits for the "

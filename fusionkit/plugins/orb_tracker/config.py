@@ -72,9 +72,12 @@ class OrbTrackerConfig(StrictModel):
     keyframe_max_frames: int = Field(10, ge=1, description="New keyframe at the latest after this many frames")
     keyframe_min_frames: int = Field(0, ge=0, description="No new keyframe before this many frames")
     # --- back end
-    mapping: Literal["thread", "inline"] = Field(
+    mapping: Literal["thread", "inline", "pipelined"] = Field(
         "thread", description="'thread': local mapping and bundle adjustment in a background thread (never "
-                              "blocks tracking); 'inline': run it right after each keyframe (deterministic)")
+                              "blocks tracking); 'inline': run it right after each keyframe (deterministic); "
+                              "'pipelined': a background thread whose results reach the map at fixed points "
+                              "(a keyframe's new points from the next frame, its BA, keyframe culling and loop "
+                              "closing at the next keyframe): deterministic, and tracking overlaps the BA")
     mapping_max_lag_keyframes: int = Field(
         0, ge=0, le=10, description="Thread mode: keyframes the back end may fall behind by (count).  0 = a new "
                                     "keyframe waits until the previous one is mapped (tracking of the frames "

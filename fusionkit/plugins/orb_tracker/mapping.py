@@ -1,7 +1,21 @@
 """Local mapping: keyframe insertion, new map points by triangulation, point culling, local BA.
 
-Runs either in a background thread (``LocalMapper.start``), so tracking never waits for it, or inline
-(``process_pending``) for deterministic runs.  Timings are recorded as profiler tasks of the node.
+Runs in one of three ways (the tracker's ``mapping``):
+
+* inline (``process_pending``): right after each keyframe, in the tracking thread (deterministic);
+* a background thread (``LocalMapper.start()``), so that tracking never waits for it; what tracking sees
+  of the map then depends on how far the thread has got (timing);
+* pipelined (``LocalMapper.start(pipelined=True)``): a background thread whose effects on the map come at
+  fixed points of the tracking, so that runs are repeatable and still overlap.  For keyframe ``k`` the
+  thread first inserts it, culls recent points, triangulates and fuses (the tracker waits for this before
+  it touches the map in the frame after the keyframe: only that frame's ORB extraction overlaps), reads
+  the local BA problem, and then solves the BA while tracking goes on.  The solution, keyframe culling and
+  loop closing of ``k`` go into the map when the next keyframe ``k + 1`` arrives (again while tracking is
+  held out of the map), before ``k + 1`` is inserted; ``k + 1`` first follows its reference keyframe's BA
+  correction.  So every frame is tracked on the same map whatever the thread's speed: tracking sees
+  keyframe ``k``'s new points from the frame after it, and its BA correction from the frame after ``k + 1``.
+
+Timings are recorded as profiler tasks of the node.
 """
 
 from __future__ import annotations
@@ -11,6 +25,8 @@ import queue
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,7 +34,14 @@ from numpy.typing import NDArray
 from fusionkit.core.frames import inv_se3
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.matching import TH_LOW, match_pairs, match_windowed
-from fusionkit.plugins.orb_tracker.optimize import CHI2_2DOF, BAProblem, project_points, solve_local_ba, triangulate
+from fusionkit.plugins.orb_tracker.optimize import (
+    CHI2_2DOF,
+    BAProblem,
+    orthonormalize,
+    project_points,
+    solve_local_ba,
+    triangulate,
+)
 from fusionkit.plugins.orb_tracker.slam_map import Keyframe, SlamMap
 
 __all__ = ["LocalMapper", "bundle_adjust"]
@@ -34,41 +57,64 @@ def bundle_adjust(smap: SlamMap, camera: CameraModel, level_sigma2: Arr, opt: li
     points are held fixed.  Bad observations (chi2 > 5.991) are removed afterwards (``remove_outliers``).
     Returns the number of observations removed.
     """
+    setup = ba_setup(smap, level_sigma2, opt, fix_first=fix_first)
+    if setup is None:
+        return 0
+    solution = solve_local_ba(setup.prob, camera.K, max_iterations=max_nfev, should_stop=should_stop)
+    return ba_apply(smap, setup, solution, remove_outliers=remove_outliers)
+
+
+@dataclass
+class BASetup:
+    """A local BA read from the map (:func:`ba_setup`): the problem, and where its results go back."""
+
+    prob: BAProblem
+    kf_list: list[Keyframe]
+    fixed: NDArray[np.bool_]
+    pids_all: NDArray[np.int64]
+    obs_kf: NDArray[np.intp]
+    obs_pt: NDArray[np.intp]
+
+
+def ba_setup(smap: SlamMap, level_sigma2: Arr, opt: list[Keyframe], *, fix_first: bool = False) -> BASetup | None:
+    """The local BA of :func:`bundle_adjust` as read from the map now (None: nothing to optimize).  The
+    problem is a copy: it can be solved while the map changes, and :func:`ba_apply` writes the result."""
     with smap.lock:
         opt = [kf for kf in opt if not kf.bad]
         if not opt:
-            return 0
+            return None
         pids_all = np.unique(np.concatenate([kf.point_ids[kf.point_ids >= 0] for kf in opt]))
         pids_all = pids_all[smap.valid[pids_all]]
         if len(pids_all) == 0:
-            return 0
+            return None
         opt_ids = {kf.id for kf in opt}
         kf_list = list(opt)
-        fixed_ids: list[int] = []
-        obs_kf: list[int] = []
-        obs_pt: list[int] = []
-        obs_i: list[int] = []
+        # every observation of those points, point by point in the map's order: keyframe id, keypoint
+        obs = list(map(smap.obs.__getitem__, pids_all.tolist()))
+        counts = np.fromiter(map(len, obs), dtype=np.intp, count=len(obs))
+        total = int(counts.sum())
+        kids = np.fromiter(chain.from_iterable(obs), dtype=np.int64, count=total)
+        kp = np.fromiter(chain.from_iterable(map(dict.values, obs)), dtype=np.intp, count=total)
+        owner = np.repeat(np.arange(len(obs), dtype=np.intp), counts)
+        # slots: the keyframes to optimize, then the other (good) observers in the order they first appear
         slot_of = {kf.id: s for s, kf in enumerate(kf_list)}
-        for j, pid in enumerate(pids_all.tolist()):
-            for kid, i in smap.obs[pid].items():
-                if kid not in slot_of:
-                    kf = smap.keyframes.get(kid)
-                    if kf is None or kf.bad:
-                        continue
+        uk, first_at = np.unique(kids, return_index=True)
+        for kid in uk[np.argsort(first_at, kind="stable")].tolist():
+            if kid not in slot_of:
+                other = smap.keyframes.get(kid)
+                if other is not None and not other.bad:
                     slot_of[kid] = len(kf_list)
-                    kf_list.append(kf)
-                    fixed_ids.append(kid)
-                obs_kf.append(slot_of[kid])
-                obs_pt.append(j)
-                obs_i.append(i)
+                    kf_list.append(other)
+        slot = np.array([slot_of.get(k, -1) for k in uk.tolist()], dtype=np.intp)[np.searchsorted(uk, kids)]
+        keep = slot >= 0
         poses = np.stack([kf.T_c_w for kf in kf_list])
         fixed = np.array([kf.id not in opt_ids for kf in kf_list])
         if fix_first or not fixed.any():
             first = int(np.argmin([kf.id for kf in kf_list]))
             fixed[first] = True
-        okf = np.asarray(obs_kf, dtype=np.intp)
-        opt_pt = np.asarray(obs_pt, dtype=np.intp)
-        oi = np.asarray(obs_i, dtype=np.intp)
+        okf = slot[keep]
+        opt_pt = owner[keep]
+        oi = kp[keep]
         uv = np.empty((len(okf), 2))
         octv = np.empty(len(okf), dtype=np.int64)
         for s, kf in enumerate(kf_list):
@@ -78,8 +124,15 @@ def bundle_adjust(smap: SlamMap, camera: CameraModel, level_sigma2: Arr, opt: li
         prob = BAProblem(poses, fixed, smap.pos[pids_all].copy(), okf, opt_pt, uv,
                          1.0 / np.sqrt(level_sigma2[np.minimum(octv, len(level_sigma2) - 1)]))
     log.debug("BA: %d kfs (%d fixed), %d points, %d obs", len(kf_list), int(fixed.sum()), len(pids_all), len(okf))
-    new_poses, new_pts, ok = solve_local_ba(prob, camera.K, max_iterations=max_nfev, should_stop=should_stop)
-    # depth check on the result
+    return BASetup(prob, kf_list, fixed, pids_all, okf, opt_pt)
+
+
+def ba_apply(smap: SlamMap, setup: BASetup, solution: tuple[Arr, Arr, NDArray[np.bool_]], *,
+             remove_outliers: bool = True) -> int:
+    """Write a solved :func:`ba_setup` problem back: free poses, the points still in the map, and (with
+    ``remove_outliers``) the observations over the chi-square bound taken out; returns how many."""
+    kf_list, fixed, pids_all, okf, opt_pt = setup.kf_list, setup.fixed, setup.pids_all, setup.obs_kf, setup.obs_pt
+    new_poses, new_pts, ok = solution
     with smap.lock:
         for s, kf in enumerate(kf_list):
             if not fixed[s]:
@@ -123,14 +176,22 @@ class LocalMapper:
         self._points_ready_id = -1  # newest keyframe whose new map points exist (triangulated, fused)
         self._abort = threading.Event()
         self.recent_points: list[int] = []
+        self.pipelined = False
+        self._taken: Keyframe | None = None  # pipelined: the keyframe taken from the queue, not yet inserted
+        self._follow: dict[int, tuple[Keyframe, Arr]] = {}  # pipelined: kf id -> (reference kf, T_kf_ref)
+        #: pipelined: the keyframe mapped last, its BA problem (None: nothing to optimize) and solution
+        self._solved: tuple[Keyframe, BASetup | None, tuple[Arr, Arr, NDArray[np.bool_]] | None] | None = None
         self.error: BaseException | None = None
         self.stats: dict[str, int] = {}
         #: further back-end steps run on every mapped keyframe, in order (keyframe culling, loop closing)
         self.after_keyframe: list[tuple[str, Callable[[Keyframe], object]]] = []
 
     # ---- threading
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="orb_local_mapping", daemon=True)
+    def start(self, *, pipelined: bool = False) -> None:
+        """Run the back end in a thread; ``pipelined``: with effects at fixed points (module docstring)."""
+        self.pipelined = pipelined
+        self._thread = threading.Thread(target=self._run_pipelined if pipelined else self._run,
+                                        name="orb_local_mapping", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:
@@ -149,17 +210,24 @@ class LocalMapper:
     def pending(self) -> int:
         return self._queue.qsize()
 
-    def insert(self, kf: Keyframe, *, interrupt_ba: bool = False) -> None:
-        """Queue a keyframe (tracking calls this; never blocks).  ``interrupt_ba`` stops a running BA."""
+    def insert(self, kf: Keyframe, *, interrupt_ba: bool = False,
+               follow: tuple[Keyframe, Arr] | None = None) -> None:
+        """Queue a keyframe (tracking calls this; never blocks).  ``interrupt_ba`` stops a running BA.
+        ``follow`` (pipelined): the reference keyframe and ``T_kf_ref``, the keyframe's pose relative to it;
+        the keyframe follows it when the previous keyframe's BA correction is applied."""
         self._busy.set()
         if interrupt_ba:
             self._abort.set()
+        if follow is not None:
+            self._follow[kf.id] = follow
         self._queue.put(kf)
 
     def queued(self) -> list[Keyframe]:
-        """The keyframes waiting to be mapped (oldest first)."""
+        """The keyframes waiting to be mapped (oldest first), with one taken but not yet in the map."""
         with self._queue.mutex:
-            return [kf for kf in self._queue.queue if kf is not None]
+            waiting = [kf for kf in self._queue.queue if kf is not None]
+        taken = self._taken
+        return waiting if taken is None else [taken, *waiting]
 
     def wait_idle(self, timeout_s: float | None = None) -> bool:
         """Block until the queue is empty and no keyframe is being processed; False on timeout."""
@@ -213,6 +281,80 @@ class LocalMapper:
                 self.error = exc
             if self._queue.empty():
                 self._busy.clear()
+
+    def _run_pipelined(self) -> None:
+        """Pipelined mode (module docstring): per keyframe, finish the previous one (its BA solution,
+        keyframe culling, loop closing), map the new one up to its BA problem (tracking waits for both),
+        then solve that BA while tracking goes on.  A stop (None) finishes the last keyframe."""
+        while True:
+            kf = self._queue.get()
+            self._busy.set()
+            self._taken = kf
+            try:
+                t0 = time.perf_counter()
+                self._finish_solved(kf)
+                if kf is None:
+                    break
+                self._map_until_ba(kf)
+                with self._points_ready:
+                    self._points_ready_id = max(self._points_ready_id, kf.id)
+                    self._points_ready.notify_all()
+                setup = self._solved[1] if self._solved is not None else None
+                if setup is not None:
+                    t1 = time.perf_counter()
+                    solution = solve_local_ba(setup.prob, self.camera.K, max_iterations=self.ba_nfev)
+                    if self._record is not None:
+                        self._record("local_ba", t1, time.perf_counter() - t1)
+                    self._solved = (kf, setup, solution)
+                if self._record is not None:
+                    self._record("cycle", t0, time.perf_counter() - t0)
+            except Exception as exc:  # keep the thread alive; tracking reads the error
+                log.exception("local mapping failed on keyframe %d", -1 if kf is None else kf.id)
+                self.error = exc
+                self._solved = None
+            finally:
+                self._taken = None
+            if self._queue.empty():
+                self._busy.clear()
+        self._busy.clear()
+
+    def _map_until_ba(self, kf: Keyframe) -> None:
+        """Pipelined: the steps of :meth:`_process_steps` before local BA, then the BA problem read
+        (``_solved`` holds it, its solution still None)."""
+        self._timed("keyframe_insertion", lambda: self._insert(kf))
+        self._taken = None
+        self._timed("map_point_culling", lambda: self._cull_points(kf))
+        self._timed("create_new_map_points", lambda: self._triangulate(kf))
+        self._timed("fuse_neighbours", lambda: self._fuse(kf))
+        with self.map.lock:
+            window = [kf, *self.map.covisible(kf, self.ba_window - 1)]
+        t0 = time.perf_counter()
+        setup = ba_setup(self.map, self.level_sigma2, window)
+        if self._record is not None:
+            self._record("local_ba_setup", t0, time.perf_counter() - t0)
+        self._solved = (kf, setup, None)
+
+    def _finish_solved(self, nxt: Keyframe | None) -> None:
+        """Pipelined: the previous keyframe's BA solution into the map, the next keyframe ``nxt`` moved
+        with its reference keyframe, then the previous keyframe's after-steps (culling, loop closing)."""
+        prev: Keyframe | None = None
+        if self._solved is not None:
+            prev, setup, solution = self._solved
+            self._solved = None
+            if setup is not None and solution is not None:
+                t0 = time.perf_counter()
+                n = ba_apply(self.map, setup, solution)
+                if self._record is not None:
+                    self._record("local_ba_apply", t0, time.perf_counter() - t0)
+                self.stats["ba_removed_obs"] = self.stats.get("ba_removed_obs", 0) + n
+        if nxt is not None and nxt.id in self._follow:
+            ref, T_kf_ref = self._follow.pop(nxt.id)
+            if not ref.bad:
+                with self.map.lock:
+                    nxt.T_c_w = orthonormalize(T_kf_ref @ ref.T_c_w)
+        if prev is not None:
+            for name, step in self.after_keyframe:
+                self._timed(name, lambda step=step: step(prev))  # type: ignore[misc]
 
     def _timed(self, name: str, fn: Callable[[], object]) -> object:
         t0 = time.perf_counter()

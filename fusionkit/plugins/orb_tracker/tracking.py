@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -111,8 +112,8 @@ class Tracker:
             min_consistency=self.cfg.loop_min_consistency, min_matches=self.cfg.loop_min_matches,
             global_ba_iterations=self.cfg.loop_global_ba_iterations,
             covisibility_weights=self.cfg.loop_covisibility_weights, record=self._record)
-        if self.cfg.mapping == "thread":
-            self.mapper.start()
+        if self.cfg.mapping in ("thread", "pipelined"):
+            self.mapper.start(pipelined=self.cfg.mapping == "pipelined")
         self.state = INITIALIZING if not self.map.keyframes else LOST
         if self.db is not None:
             for kf in self.map.good_keyframes():
@@ -156,6 +157,8 @@ class Tracker:
                 self._initialize(t_ns, feats)
             T = self.last.T_c_w if (self.state == OK and self.last is not None) else np.eye(4)
             return self.state, T
+        if self.cfg.mapping == "pipelined":  # the back end's map changes since the last keyframe first
+            self._wait_for_new_points()
         frame = Frame(t_ns, feats, np.eye(4), -np.ones(len(feats), dtype=np.int64))
         ok = False
         if self.state == OK and self.last is not None:
@@ -192,7 +195,7 @@ class Tracker:
                     self._insert_keyframe(frame)
                 if self.ref_kf is not None and self.mapper.threaded:
                     self._awaiting_points = self.ref_kf.id
-            if self.ref_kf is not None:
+            if self.ref_kf is not None and frame.ref_kf is not self.ref_kf:
                 frame.ref_kf = self.ref_kf
                 frame.T_rel = frame.T_c_w @ inv_se3(self.ref_kf.T_c_w)
             if self.mapper.threaded is False:
@@ -417,8 +420,9 @@ class Tracker:
         self._awaiting_points = None
         if not self.mapper.threaded or self.mapper.new_points_ready(kid):
             return
-        with self.task("wait_for_new_points"):
-            ready = self.mapper.wait_new_points(kid, NEW_POINTS_WAIT_S)
+        with self.task("wait_for_new_points"):  # pipelined: no time limit, the results must not depend on it
+            ready = self.mapper.wait_new_points(kid, math.inf if self.cfg.mapping == "pipelined"
+                                                else NEW_POINTS_WAIT_S)
         self._count("waited_for_new_points")
         if not ready:
             self._count("new_points_wait_timeouts")
@@ -485,21 +489,28 @@ class Tracker:
                 and self.n_inliers >= 2 * self.cfg.min_tracked):
             return False  # in a fast turn: wider baselines between keyframes, unless tracking runs thin
         ref_tracked = self.map.tracked_points(self.ref_kf, 2)
-        idle = self.mapper.idle() or not self.mapper.threaded or self.cfg.mapping_max_lag_keyframes == 0
+        live = self.mapper.threaded and self.cfg.mapping == "thread"  # decisions on the back end's progress
+        idle = self.mapper.idle() or not live or self.cfg.mapping_max_lag_keyframes == 0
         c1 = self.frames_since_kf >= self.cfg.keyframe_max_frames or idle
         c2 = self.n_inliers < self.cfg.keyframe_ratio * ref_tracked and self.n_inliers > 15
         weak = self.n_inliers < 2 * self.cfg.min_tracked
-        lag_ok = self.mapper.pending() <= max(self.cfg.mapping_max_lag_keyframes, 1) - 1 or not self.mapper.threaded
+        lag_ok = self.mapper.pending() <= max(self.cfg.mapping_max_lag_keyframes, 1) - 1 or not live
         return bool((c1 and c2) or weak) and (lag_ok or self.cfg.mapping_max_lag_keyframes == 0)
 
     def _insert_keyframe(self, frame: Frame) -> None:
-        if self.mapper.threaded and self.cfg.mapping_max_lag_keyframes == 0 and not self.mapper.idle():
+        if (self.cfg.mapping == "thread" and self.mapper.threaded and self.cfg.mapping_max_lag_keyframes == 0
+                and not self.mapper.idle()):
             with self.task("wait_for_mapping"):
                 self.mapper.wait_idle()
             self._count("waited_for_mapping")
         kf = Keyframe(self.map.new_keyframe_id(), frame.t_ns, frame.T_c_w.copy(), frame.feats,
                       frame.point_ids.copy(), turn_rate_rad_s=getattr(self, "_turn_rate", 0.0))
-        self.mapper.insert(kf)
+        follow = None
+        if self.cfg.mapping == "pipelined":  # the frame's link to the keyframe, before the back end may move it
+            if self.ref_kf is not None:
+                follow = (self.ref_kf, frame.T_c_w @ inv_se3(self.ref_kf.T_c_w))
+            frame.ref_kf, frame.T_rel = kf, np.eye(4)
+        self.mapper.insert(kf, follow=follow)
         self.ref_kf = kf
         self.frames_since_kf = 0
         self._count("keyframes")
