@@ -23,6 +23,7 @@ __all__ = [
     "ImuSample",
     "LaserScan",
     "MagneticFieldSample",
+    "MapRescale",
     "PoseEstimate",
     "PosePrior",
     "Record",
@@ -206,6 +207,16 @@ class PosePrior(ControlMessage):
     quat_xyzw: FloatArray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
     frame_id: str = "map"
     child_frame_id: str = "cam0"
+
+
+@dataclass(frozen=True, slots=True)
+class MapRescale(ControlMessage):
+    """Multiply the receiver's map ``frame_id`` by ``factor`` (every point and pose position), from the
+    record's time on: e.g. the fusion graph making a monocular tracker's map metric.  A receiver ignores
+    a rescale of a map it does not hold."""
+
+    frame_id: str = "map"
+    factor: float = 1.0
 
 
 #: Stream type names used in pipeline YAML, mapped to the record class a stream carries.

@@ -128,7 +128,9 @@ class ImuProcessModel:
         n = layout.size
         self._n = n
         self._I = np.eye(n)
-        self._scale = layout.slice("scale") if "scale" in layout else None
+        # every visual-scale block: ``scale`` and the per-map ``scale<i>`` blocks
+        self._scales = [layout.slice(b.name) for b in layout
+                        if b.name == "scale" or (b.name.startswith("scale") and b.name[5:].isdigit())]
         self._maps = [layout.slice(b.name) for b in layout if b.kind == "pose"]
         self._q_dt = -1.0
         self._q = np.zeros((n, n))
@@ -262,8 +264,9 @@ class ImuProcessModel:
         Q[ith, ith] = nz.gyro_noise_density**2 * dt
         Q[iba, iba] = nz.accel_random_walk**2 * dt
         Q[ibg, ibg] = nz.gyro_random_walk**2 * dt
-        if self._scale is not None and nz.scale_random_walk > 0:
-            Q[self._scale, self._scale] = nz.scale_random_walk**2 * dt
+        if nz.scale_random_walk > 0:
+            for sl in self._scales:
+                Q[sl, sl] = nz.scale_random_walk**2 * dt
         if nz.map_random_walk > 0:
             for sl in self._maps:
                 Q[sl, sl] = np.eye(6) * nz.map_random_walk**2 * dt

@@ -218,17 +218,19 @@ class VisualPoseMeasurement(PoseMeasurement):
         z_p = s R_wvᵀ (p + R l - p_wv)        z_R = R_wvᵀ R R_is
 
     The noise is on the tracker's output itself, so near the map's origin a pose says "the body is
-    where the map started" whatever the scale, and far from it the scale is observed.
+    where the map started" whatever the scale, and far from it the scale is observed.  ``scale_block``
+    names the map's own scale block (one per map; default the shared ``scale``).
     """
 
     def __init__(self, layout: StateLayout, measures: Sequence[str] = POSE_DIMS,
-                 T_imu_sensor: F | None = None, map_block: str = "vmap0") -> None:
+                 T_imu_sensor: F | None = None, map_block: str = "vmap0", scale_block: str = "scale") -> None:
         super().__init__(layout, measures, T_imu_sensor, map_block)
-        self._is = layout.slice("scale").start
+        self.scale_block = scale_block
+        self._is = layout.slice(scale_block).start
 
     def predict(self, x: State) -> tuple[F, F]:
         q, R_z = super().predict(x)
-        return float(x.values["scale"][0]) * q, R_z
+        return float(x.values[self.scale_block][0]) * q, R_z
 
     def jacobian(self, x: State) -> F | None:
         return self.predict_with_jacobian(x)[1]
@@ -240,11 +242,11 @@ class VisualPoseMeasurement(PoseMeasurement):
             ∂ẑ_R/∂(δθ, δθ_wv) = (R_isᵀ, -ẑ_Rᵀ)        with q = R_wvᵀ (p + R l - p_wv)
         """
         if len(self.euler_axes) and not self.full_rotation:
-            s = float(x.values["scale"][0])
+            s = float(x.values[self.scale_block][0])
             q, R_z = PoseMeasurement.predict(self, x)
             return (s * q, R_z), None
         vals = x.values
-        s = float(vals["scale"][0])
+        s = float(vals[self.scale_block][0])
         R = vals["R"]
         p_wv, R_wv = vals[self.map_block]  # type: ignore[index]
         Rt = R_wv.T
@@ -272,27 +274,29 @@ class VisualVelocityMeasurement:
     recent positions): ``z = s R_wvᵀ v`` with ``s`` the ``scale`` block and ``R_wv`` the map's rotation.
 
     Unlike a zero-velocity update it needs no decision on the metric speed: a still tracker says
-    ``z ≈ 0`` whatever the scale, and a slow one says how slow in its own units.
+    ``z ≈ 0`` whatever the scale, and a slow one says how slow in its own units (``scale_block``: the
+    map's own scale block).
     """
 
-    def __init__(self, layout: StateLayout, map_block: str = "vmap0") -> None:
+    def __init__(self, layout: StateLayout, map_block: str = "vmap0", scale_block: str = "scale") -> None:
         self.dim = 3
         self._iv = layout.slice("v").start
-        self._is = layout.slice("scale").start
+        self.scale_block = scale_block
+        self._is = layout.slice(scale_block).start
         self._im = layout.slice(map_block).start
         self.map_block = map_block
         self._n = layout.size
 
     def predict(self, x: State) -> F:
         vals = x.values
-        return float(vals["scale"][0]) * (vals[self.map_block][1].T @ vals["v"])
+        return float(vals[self.scale_block][0]) * (vals[self.map_block][1].T @ vals["v"])
 
     def residual(self, z: F, z_hat: F) -> F:
         return np.asarray(z, dtype=float) - z_hat
 
     def jacobian(self, x: State) -> F:
         vals = x.values
-        s = float(vals["scale"][0])
+        s = float(vals[self.scale_block][0])
         Rt = vals[self.map_block][1].T
         u = Rt @ vals["v"]
         H = np.zeros((3, self._n))

@@ -181,6 +181,23 @@ class InitConfig(StrictModel):
                                                    "output until then")
 
 
+class MapRescaleConfig(StrictModel):
+    """Whole-map scale corrections sent to the tracker (a ``MapRescale`` record on the ``tracker_prior``
+    control output): once the filter's scale of the tracker's current map has settled away from 1 map
+    unit per metre, the tracker is told to multiply its map by ``1 / scale`` (so that its map becomes
+    metric) and the filter's scale block, the map's origin and its recent positions are multiplied
+    alike (the covariance with them).  Only for a tracker that applies the record (orb_tracker does, on
+    its ``control`` input): the filter takes the tracker's later poses as being in the new units."""
+
+    settled_std_frac: float = Field(0.02, gt=0, description="Correct only when the scale's sigma is below "
+                                    "this fraction of the scale")
+    deadband_frac: float = Field(0.05, gt=0, description="... and the scale is more than this fraction away "
+                                 "from 1 (hysteresis: after a correction it is 1, so the next one waits for "
+                                 "that much drift again)")
+    min_interval_s: float = Field(5.0, ge=0, description="At most one correction of a map in this long, s")
+    min_poses: int = Field(20, ge=0, description="Poses of the map fused before its first correction")
+
+
 class ImuOrientationConfig(StrictModel):
     """The IMU samples' own orientation (an AHRS or INS attitude, ``R_world_imu``) fused as a measurement
     of the state's orientation, as robot_localization fuses an IMU's orientation."""
@@ -236,6 +253,18 @@ class FusionConfig(StrictModel):
     scale_random_walk: float = Field(1e-4, ge=0, description="Visual-scale drift, (visual units per metre)/sqrt(s)")
     max_visual_maps: int = Field(2, ge=0, le=16, description="Visual map frames the state holds (a tracker's "
                                                              "new map after a loss takes the next one)")
+    per_map_scale: bool = Field(False, description="Give each visual map its own scale block (scale for "
+                                "vmap0, scale<i> for vmap<i>): a tracker's new map after a loss has a unit of "
+                                "its own, found anew (init.scale / init.scale_std, or its baseline) while the "
+                                "old map keeps its scale; False: every map shares one scale")
+    merge_returning_maps: bool = Field(True, description="When a visual source's poses return to an older map "
+                                       "after a newer one (a tracker relocalized in a map it had before), tie "
+                                       "the older map again at the current estimate (no jump), express the "
+                                       "newer map by it (its later poses are fused in the older map) and free "
+                                       "the newer map's block; counted as visual_maps_merged; False: the older "
+                                       "map's tie is used as it was")
+    map_rescale: MapRescaleConfig | None = Field(None, description="Send the tracker whole-map scale "
+                                                 "corrections so that its map becomes metric; None: never")
     init: InitConfig = Field(default_factory=InitConfig, description="How the filter starts")
     zupt: ZuptConfig = Field(default_factory=ZuptConfig, description="Zero-velocity updates")
     imu_orientation: ImuOrientationConfig | None = Field(None, description="Fuse the IMU samples' own "

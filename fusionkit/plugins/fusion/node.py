@@ -21,7 +21,7 @@ from fusionkit.errors import ConfigError, FusionkitError
 from fusionkit.plugins.fusion.aiding import OutputFrame, TiltMeasurement, heading_yaw, start_from_orientation
 from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
 from fusionkit.plugins.fusion.engine import FusionEngine, Measurement
-from fusionkit.plugins.fusion.sources import Sources
+from fusionkit.plugins.fusion.sources import Sources, extra_scale_blocks
 
 F = NDArray[np.float64]
 
@@ -78,7 +78,7 @@ class FusionEkf:
         self.name = name
         self.c = config
         self.ctx = ctx
-        self.layout = imu_state_layout(config.max_visual_maps)
+        self.layout = imu_state_layout(config.max_visual_maps, extra_scale_blocks(config))
         self.noise = ImuNoise(config.accel_noise_density, config.gyro_noise_density, config.accel_random_walk,
                               config.gyro_random_walk, config.scale_random_walk,
                               saturated_rate_std=config.saturated_rate_std_rad_s,
@@ -159,12 +159,16 @@ class FusionEkf:
         put("ba", [ic.accel_bias_std_m_s2**2] * 3)
         put("bg", [ic.gyro_bias_std_rad_s**2] * 3)
         put("scale", [ic.scale_std**2])
+        for b in extra_scale_blocks(self.c):  # per_map_scale: each map's own
+            put(b.name, [ic.scale_std**2])
         for i in range(self.c.max_visual_maps):
             put(f"vmap{i}", [1.0] * 6)  # replaced when the map's first pose arrives
         return P
 
     def _start(self, t_ns: int, x0: State) -> None:
         x0["scale"] = [self.c.init.scale]
+        for b in extra_scale_blocks(self.c):
+            x0[b.name] = [self.c.init.scale]
         self._heading_known = True
         if self.engine is not None:  # the heading found after an IMU start (before_track): a new start
             self._restart(t_ns, x0)
@@ -288,6 +292,10 @@ class FusionEkf:
         self.sources.rejections[port] = self.sources.rejections.get(port, 0) + 1 if result == "rejected" else 0
         if result == "too_old":
             self._warn_once(f"{port}:old", "source %r: measurement older than max_lag_s dropped", port)
+        if src.model == "visual_pose" and self.c.map_rescale is not None and result == "accepted":
+            rescale = self.sources.map_rescale(t_ns)
+            if rescale is not None:  # the tracker's map becomes metric (feedback, delivered before its next frame)
+                self.ctx.emit("tracker_prior", rescale)
 
     def _imu(self, rec: ImuSample) -> None:
         self._recent_f.append(rec.accel_m_s2)
@@ -425,8 +433,9 @@ class FusionEkf:
         self.ctx.count("updates_accepted", st.accepted)
         self.ctx.count("updates_rejected", st.rejected)
         self.ctx.count("replays", st.replayed)
-        self.ctx.log.info("end: scale %.5f visual units per m, ba %s, bg %s", float(x["scale"][0]),
-                          np.round(x["ba"], 4), np.round(x["bg"], 5))
+        scales = ", ".join(f"{fid} {float(x[vm.scale_block][0]):.5f}" for fid, vm in self._vmaps.items())
+        self.ctx.log.info("end: scale %.5f visual units per m (maps: %s), ba %s, bg %s", float(x["scale"][0]),
+                          scales or "none", np.round(x["ba"], 4), np.round(x["bg"], 5))
         if self.c.map_session_out and self.ctx.output_dir is not None and self._vmaps:
             path = Path(self.ctx.output_dir) / "map_session.json"
             save_session(path, self.sources.session())

@@ -28,10 +28,11 @@ from fusionkit.core.filters.measurements import (
     VisualPoseMeasurement,
     VisualVelocityMeasurement,
 )
-from fusionkit.core.mapstore import MapSession, MapTie
+from fusionkit.core.frames import Sim3
+from fusionkit.core.mapstore import MapSession, MapTie, merge_ties
 from fusionkit.core.node import NodeContext
-from fusionkit.core.state import State, StateLayout
-from fusionkit.core.types import GpsFix, PoseEstimate, PosePrior, Record, TwistEstimate
+from fusionkit.core.state import Block, State, StateLayout
+from fusionkit.core.types import GpsFix, MapRescale, PoseEstimate, PosePrior, Record, TwistEstimate
 from fusionkit.plugins.fusion.aiding import velocity_at_imu
 from fusionkit.plugins.fusion.config import FusionConfig, SourceConfig
 from fusionkit.plugins.fusion.engine import FusionEngine, Measurement
@@ -43,6 +44,21 @@ F = NDArray[np.float64]
 _ROT = ("roll", "pitch", "yaw")
 
 
+def scale_block_of(block: str, per_map: bool) -> str:
+    """The scale block of visual-map block ``vmap<i>``: ``scale`` for ``vmap0`` (or for every map when
+    the maps share one scale), else ``scale<i>``."""
+    i = int(block[4:])
+    return "scale" if i == 0 or not per_map else f"scale{i}"
+
+
+def extra_scale_blocks(config: FusionConfig) -> list[Block]:
+    """The per-map scale blocks ``scale1 ...`` that ``per_map_scale`` adds to the state."""
+    if not config.per_map_scale:
+        return []
+    return [Block(f"scale{i}", "vector", 1, f"visual units per metre of vmap{i}")
+            for i in range(1, config.max_visual_maps)]
+
+
 @dataclass
 class VisualMap:
     """A tracker map tied to the world: its state block, its origin (first position, visual units) and
@@ -51,6 +67,9 @@ class VisualMap:
     block: str
     origin: F
     window: deque[tuple[int, F]]
+    scale_block: str = "scale"  #: the map's scale block (its own with ``per_map_scale``)
+    port: str = ""  #: the source whose poses are in this map
+    first_t_ns: int = 0  #: the map's first pose
     keyframes: list[F] = field(default_factory=list)  #: raw tracker positions, every 10th pose
     n: int = 0
     anchor_t_ns: int = 0  #: when the map frame was last tied to the world (``reanchor_s``)
@@ -59,6 +78,7 @@ class VisualMap:
     turned_rad: float = 0.0  #: the camera's rotation since the last anchor, rad
     scale_var_rel: float = 0.0  #: relative scale variance to add with the next fused pose (turns)
     after_turn: bool = False  #: poses were skipped in a fast turn: tie again at the next one
+    rescaled_t_ns: int = -(2**62)  #: when the tracker was last told to rescale this map (``map_rescale``)
 
 
 class Sources:
@@ -87,6 +107,9 @@ class Sources:
         self._zupt_model = VelocityMeasurement(layout, frame="world")
         self._windows: dict[str, VisualInertialWindow] = {}  #: visual-inertial alignment per map (frame_id)
         self._aligned_at: dict[str, int] = {}  #: t_ns of each map's latest alignment
+        #: maps merged into an older one: frame_id -> (older frame_id, Sim3 raw older <- raw merged)
+        self.merged: dict[str, tuple[str, Sim3]] = {}
+        self._merged_ties: dict[str, MapTie] = {}  #: their ties at the end, for the session
 
     def imu(self, t_ns: int, gyro_rad_s: F, accel_m_s2: F) -> None:
         """A raw IMU sample, for the visual-inertial alignments under way."""
@@ -174,8 +197,19 @@ class Sources:
         """A tracker pose in its map: the map's first pose ties it to the world (its position becomes
         the map frame's origin, so the tie does not depend on the still unknown scale)."""
         T = self.T_imu_sensor[port]
+        if rec.frame_id in self.merged:  # a map merged into an older one: its pose in the older map
+            fid, sim = self.merged[rec.frame_id]
+            z = (sim.s * sim.R @ z[0] + sim.t, sim.R @ z[1])
+            rec = PoseEstimate(rec.t_ns, z[0], Rotation.from_matrix(z[1]).as_quat(), fid, rec.child_frame_id,
+                               rec.covariance, rec.status)
+            self.ctx.count("visual_poses_of_merged_maps")
         vm = self.vmaps.get(rec.frame_id)
         self._window_pose(port, src, rec, z, T)
+        newer = None if vm is None or self.prior_map is None else self.vmaps.get(self.prior_map[1])
+        if (self.c.merge_returning_maps and vm is not None and newer is not None and newer is not vm
+                and newer.port == port and newer.first_t_ns > vm.last_t_ns):
+            self._merge(port, src, rec, z, vm, newer)
+            return None
         if vm is None:
             known = self.session_in.tie(rec.frame_id) if self.session_in is not None else None
             s0: float | None = None
@@ -183,8 +217,11 @@ class Sources:
                 s0 = self._baseline_scale(rec.frame_id, T, z[0])
                 if s0 is None:
                     return None
-            block = f"vmap{len(self.vmaps)}"
-            if len(self.vmaps) >= self.c.max_visual_maps:
+            used = {v.block for v in self.vmaps.values()}
+            free = [f"vmap{i}" for i in range(self.c.max_visual_maps) if f"vmap{i}" not in used]
+            recycled = not free
+            block = free[0] if free else ""
+            if recycled:
                 # the map seen longest ago gives its block to the new one (it is no longer tied)
                 old = min(self.vmaps, key=lambda k: self.vmaps[k].last_t_ns)
                 self.ctx.count("visual_maps_recycled")
@@ -193,21 +230,25 @@ class Sources:
                                 rec.frame_id)
                 block = self.vmaps.pop(old).block
             origin = np.zeros(3) if known is not None else z[0].copy()
-            vm = self.vmaps[rec.frame_id] = VisualMap(block, origin, deque(), anchor_t_ns=rec.t_ns,
-                                                        last_t_ns=rec.t_ns)
+            vm = self.vmaps[rec.frame_id] = VisualMap(block, origin, deque(), scale_block_of(block,
+                                                                                             self.c.per_map_scale),
+                                                        port, rec.t_ns, anchor_t_ns=rec.t_ns, last_t_ns=rec.t_ns)
             self.ctx.count("visual_maps")
-            model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
+            model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block, vm.scale_block)
             if known is not None:
                 self.ctx.count("visual_maps_from_session")
                 self.ctx.log.info("visual map %r known from the session: output moves into its world", rec.frame_id)
                 m = Measurement(port, model, z, self.noise(src, model, rec.covariance, "pose"), None)
-                m.on_apply = self._map_from_session(vm.block, known, T)
+                m.on_apply = self._map_from_session(vm.block, known, T, vm.scale_block)
             else:
-                self.ctx.log.info("visual map %r tied to the world as %s at t_ns=%d", rec.frame_id, vm.block,
-                                  rec.t_ns)
+                self.ctx.log.info("visual map %r tied to the world as %s (scale block %s) at t_ns=%d", rec.frame_id,
+                                  vm.block, vm.scale_block, rec.t_ns)
                 m = Measurement(port, model, (np.zeros(3), z[1]), self.noise(src, model, rec.covariance, "pose"),
                                 None)
-                m.on_apply = self._map_initializer(vm.block, T, src, s0)
+                # a recycled block's own scale starts afresh (a new map's unit is its own)
+                fresh = recycled and self.c.per_map_scale and s0 is None
+                m.on_apply = self._map_initializer(vm.block, T, src, s0, scale_block=vm.scale_block,
+                                                   fresh_scale=fresh)
             m.init_only = True
             return rec.t_ns, m
         vm.n += 1
@@ -220,10 +261,10 @@ class Sources:
         handover = self._align(port, rec, vm)
         if handover is not None:
             return handover
-        model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block)
+        model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block, vm.scale_block)
         R = self.noise(src, model, rec.covariance, "pose")
         if src.metric_noise:  # metres -> visual units at the current scale
-            s = float(self.engine.flt.x["scale"][0]) if self.engine is not None else 1.0
+            s = float(self.engine.flt.x[vm.scale_block][0]) if self.engine is not None else 1.0
             n_p = len(model.pos_axes)
             R[:n_p, :] *= s
             R[:, :n_p] *= s
@@ -241,7 +282,7 @@ class Sources:
             return None
         var_rel, vm.scale_var_rel = vm.scale_var_rel, 0.0
         if var_rel > 0:
-            m.on_apply = self._scale_diffusion(var_rel)
+            m.on_apply = self._scale_diffusion(var_rel, vm.scale_block)
         rejected = self.rejections.get(port, 0)
         due = ((src.reanchor_s is not None and rec.t_ns - vm.anchor_t_ns >= src.reanchor_s * 1e9)
                or (src.reanchor_rotation_rad is not None and vm.turned_rad >= src.reanchor_rotation_rad))
@@ -268,9 +309,11 @@ class Sources:
         vm.turned_rad = 0.0
         anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
         # after rejections the map frame is tied anew, rotation included (the tracker's map moved)
-        tie = (self._map_initializer(vm.block, T, src, scale_std_frac=src.reanchor_scale_std_frac) if lost_scale
-               else self._map_retie(vm.block, T, src) if src.reanchor_keep_rotation
-               else self._map_initializer(vm.block, T, src))
+        sb = vm.scale_block
+        tie = (self._map_initializer(vm.block, T, src, scale_std_frac=src.reanchor_scale_std_frac, scale_block=sb)
+               if lost_scale
+               else self._map_retie(vm.block, T, src, sb) if src.reanchor_keep_rotation
+               else self._map_initializer(vm.block, T, src, scale_block=sb))
         grow = m.on_apply if after_turn and not lost_scale else None
 
         def re_tie(flt: Filter, z_a: Any) -> None:
@@ -282,6 +325,93 @@ class Sources:
         self.engine.measure(rec.t_ns, anchor)
         self.ctx.count(f"{port}_anchors")
         return None
+
+    # -- map merging and whole-map rescales -------------------------------------------------------------
+    def _merge(self, port: str, src: SourceConfig, rec: PoseEstimate, z: tuple[F, F], vm: VisualMap,
+               newer: VisualMap) -> None:
+        """The source's poses are back in an older map ``vm`` after ``newer``: tie the older map again at
+        the current estimate (an init-only measurement: the output does not jump; the map keeps its own
+        scale), express the newer map by it (``merged``: its later poses are fused in the older map, its
+        session tie follows the older map's) and free the newer map's block."""
+        assert self.engine is not None
+        T = self.T_imu_sensor[port]
+        fid_new = next(k for k, v in self.vmaps.items() if v is newer)
+        model = VisualPoseMeasurement(self.layout, src.measures, T, vm.block, vm.scale_block)
+        R = self.noise(src, model, rec.covariance, "pose")
+        if src.metric_noise:
+            s, n_p = float(self.engine.flt.x[vm.scale_block][0]), len(model.pos_axes)
+            R[:n_p, :] *= s
+            R[:, :n_p] *= s
+        vm.origin = z[0].copy()
+        vm.anchor_t_ns = vm.last_t_ns = rec.t_ns
+        vm.turned_rad, vm.scale_var_rel, vm.after_turn, vm.last_R = 0.0, 0.0, False, z[1]
+        vm.window.clear()
+        anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
+        anchor.on_apply = self._map_initializer(vm.block, T, src, scale_block=vm.scale_block)
+        self.engine.measure(rec.t_ns, anchor)
+        # raw older <- raw newer through the world:  z_old = o + s_o R_wo^T (p_wn + R_wn (z_new - o_n) / s_n - p_wo)
+        x = self.engine.flt.x
+        (p_wo, R_wo), (p_wn, R_wn) = x[vm.block], x[newer.block]
+        s_o, s_n = float(x[vm.scale_block][0]), float(x[newer.scale_block][0])
+        R_on = R_wo.T @ R_wn
+        k = s_o / s_n
+        sim = Sim3(k, R_on, vm.origin + s_o * R_wo.T @ (p_wn - p_wo) - k * R_on @ newer.origin)
+        self.merged[fid_new] = (rec.frame_id, sim)
+        for fid, (into, s2) in list(self.merged.items()):  # maps merged into the newer one follow it
+            if into == fid_new:
+                self.merged[fid] = (rec.frame_id, sim @ s2)
+        del self.vmaps[fid_new]
+        self._windows.pop(fid_new, None)
+        self.prior_map = (port, rec.frame_id, rec.child_frame_id)
+        self.ctx.count("visual_maps_merged")
+        self.ctx.log.info("visual map %r: poses back in it after %r at t_ns=%d: tied again, %r merged into it "
+                          "(scale ratio %.4f), block %s freed", rec.frame_id, fid_new, rec.t_ns, fid_new, k,
+                          newer.block)
+
+    def map_rescale(self, t_ns: int) -> MapRescale | None:
+        """A whole-map correction for the tracker's current map (``map_rescale``) when its scale has settled
+        away from 1: the filter's scale block, the map's origin, recent positions and merged maps are
+        multiplied by the same factor at ``t_ns`` (an init-only measurement, replayed in order), and the
+        record returned tells the tracker to do the same to its map."""
+        rc = self.c.map_rescale
+        if rc is None or self.engine is None or self.prior_map is None:
+            return None
+        fid = self.prior_map[1]
+        vm = self.vmaps.get(fid)
+        if (vm is None or vm.n < rc.min_poses or fid in self._windows
+                or t_ns - vm.rescaled_t_ns < rc.min_interval_s * 1e9):
+            return None
+        flt, lay = self.engine.flt, self.layout
+        i_s = lay.slice(vm.scale_block).start
+        s = float(flt.x[vm.scale_block][0])
+        if s <= 0 or np.sqrt(max(float(flt.P[i_s, i_s]), 0.0)) > rc.settled_std_frac * s:
+            return None
+        if abs(np.log(s)) < np.log1p(rc.deadband_frac):
+            return None
+        k = 1.0 / s
+        sb = vm.scale_block
+
+        def apply(f: Filter, z: Any) -> None:  # s' = k s: the map's metric positions stay as they are
+            x, P = f.x.copy(), f.P.copy()
+            x[sb] = [k * float(x[sb][0])]
+            P[i_s, :] *= k
+            P[:, i_s] *= k
+            f.x, f.P = x, P
+
+        m = Measurement("map_rescale", self.models[vm.port], None, np.zeros((0, 0)), None, on_apply=apply,
+                        init_only=True)
+        self.engine.measure(t_ns, m)
+        vm.origin = k * vm.origin
+        vm.window = deque((t, k * p) for t, p in vm.window)
+        vm.keyframes = [k * p for p in vm.keyframes]
+        for f2, (into, sim) in list(self.merged.items()):
+            if into == fid:
+                self.merged[f2] = (into, Sim3(k * sim.s, sim.R, k * sim.t))
+        vm.rescaled_t_ns = t_ns
+        self.ctx.count("map_rescales_sent")
+        self.ctx.log.info("visual map %r: scale %.4f settled (sigma %.2f %%): the tracker is told to multiply its "
+                          "map by %.5f at t_ns=%d", fid, s, 100 * np.sqrt(float(flt.P[i_s, i_s])) / s, k, t_ns)
+        return MapRescale(t_ns, fid, k)
 
     # -- visual-inertial alignment ---------------------------------------------------------------------
     def _window_pose(self, port: str, src: SourceConfig, rec: PoseEstimate, z: tuple[F, F], T: F) -> None:
@@ -338,20 +468,21 @@ class Sources:
         vm.turned_rad = 0.0
         vm.scale_var_rel = 0.0
         m = Measurement(port, self.models[port], None, np.zeros((0, 0)), None, init_only=True)
-        m.on_apply = self._handover(a, vm.block, vm.origin.copy(), a.rotation_rms_rad / np.sqrt(a.n_poses))
+        m.on_apply = self._handover(a, vm.block, vm.origin.copy(), a.rotation_rms_rad / np.sqrt(a.n_poses),
+                                    vm.scale_block)
         return rec.t_ns, m
 
-    def _handover(self, a: Alignment, block: str, origin: F, rot_std: float) -> Any:
+    def _handover(self, a: Alignment, block: str, origin: F, rot_std: float, scale_block: str = "scale") -> Any:
         """Replace the filter's position, velocity, attitude, accelerometer bias, scale and the map's tie by
         the alignment's, with its covariance carried through ``∂(state)/∂(unknowns)`` (their correlations
         with the rest of the state dropped); the world yaw keeps the filter's own uncertainty."""
         lay = self.layout
-        names = ["p", "v", "R", "ba", "scale", block]
+        names = ["p", "v", "R", "ba", scale_block, block]
         idx = lay.indices(names)
 
         def vals(d: F) -> dict[str, Any]:
             p, v, R, ba, s, R_wv, p_wv = a.values(d, origin)
-            return {"p": p, "v": v, "R": R, "ba": ba, "scale": np.array([s]), block: (p_wv, R_wv)}
+            return {"p": p, "v": v, "R": R, "ba": ba, scale_block: np.array([s]), block: (p_wv, R_wv)}
 
         def apply(flt: Filter, z: Any) -> None:
             x, P = flt.x.copy(), flt.P.copy()
@@ -379,7 +510,7 @@ class Sources:
 
         return apply
 
-    def _map_retie(self, block: str, T: F, src: SourceConfig) -> Any:
+    def _map_retie(self, block: str, T: F, src: SourceConfig, scale_block: str = "scale") -> Any:
         """Move a visual map's origin to the current camera position, keeping the map frame's rotation
         (and what the filter knows of it): ``p_wv' = p + R l - R_wv z_p / s`` with the new anchor's
         ``z_p = 0``.  The full Jacobian of the new state, the block's own columns included, carries P."""
@@ -391,11 +522,11 @@ class Sources:
 
         def value_of(x: State, dz: F) -> tuple[F, F]:
             R_wv = x[block][1]
-            return x["p"] + x["R"] @ l - R_wv @ dz / float(x["scale"][0]), R_wv
+            return x["p"] + x["R"] @ l - R_wv @ dz / float(x[scale_block][0]), R_wv
 
         def apply(flt: Filter, z: Any) -> None:
             x, P = flt.x, flt.P
-            s = float(x["scale"][0])
+            s = float(x[scale_block][0])
             n = lay.size
             v0 = value_of(x, np.zeros(3))
             eps = 1e-6
@@ -416,13 +547,13 @@ class Sources:
 
         return apply
 
-    def _scale_diffusion(self, var_rel: float) -> Any:
+    def _scale_diffusion(self, var_rel: float, scale_block: str = "scale") -> Any:
         """Grow the scale's variance by ``var_rel * scale^2`` (replayed with the measurement it rides on)."""
-        i_s = self.layout.slice("scale").start
+        i_s = self.layout.slice(scale_block).start
 
         def apply(flt: Filter, z: Any) -> None:
             P = flt.P.copy()
-            P[i_s, i_s] += var_rel * float(flt.x["scale"][0]) ** 2
+            P[i_s, i_s] += var_rel * float(flt.x[scale_block][0]) ** 2
             flt.P = P
 
         return apply
@@ -449,7 +580,7 @@ class Sources:
             # so that the start of a motion is not taken for stillness
             t_mid = win[0][0] + round(float(t.mean()) * 1e9)
             if self.c.init.visual_still_model == "velocity":  # the fitted velocity, visual units/s
-                m = Measurement("visual_still", VisualVelocityMeasurement(self.layout, vm.block), v,
+                m = Measurement("visual_still", VisualVelocityMeasurement(self.layout, vm.block, vm.scale_block), v,
                                 np.eye(3) * sigma_v**2, None)
             else:
                 m = Measurement("visual_still", self._zupt_model, np.zeros(3),
@@ -478,18 +609,21 @@ class Sources:
         return dz / dp
 
     def _map_initializer(self, block: str, T: F, src: SourceConfig, s0: float | None = None,
-                         scale_std_frac: float | None = None) -> Any:
+                         scale_std_frac: float | None = None, scale_block: str = "scale",
+                         fresh_scale: bool = False) -> Any:
         """Tie a new visual map's frame to the world through the current estimate (at scale ``s0`` when
         a baseline gave one; with ``scale_std_frac`` the current scale gets that relative sigma, its
-        correlations dropped)."""
+        correlations dropped; ``fresh_scale``: the scale block starts again at init.scale / init.scale_std)."""
         l, R_is = T[:3, 3], T[:3, :3]
-        i_s = self.layout.slice("scale")
+        i_s = self.layout.slice(scale_block)
         s_std = self.c.init.scale_baseline_std_frac * (s0 or 1.0)
+        if fresh_scale and s0 is None and scale_std_frac is None:
+            s0, s_std = self.c.init.scale, self.c.init.scale_std
 
         def value_of(x: State, z: tuple[F, F]) -> tuple[F, F]:
             p_c = x["p"] + x["R"] @ l
             R_wv = x["R"] @ R_is @ z[1].T
-            return p_c - R_wv @ z[0] / float(x["scale"][0]), R_wv
+            return p_c - R_wv @ z[0] / float(x[scale_block][0]), R_wv
 
         def z_boxplus(z: tuple[F, F], dz: F) -> tuple[F, F]:
             return z[0] + dz[:3], z[1] @ exp_so3_fast(dz[3:6])
@@ -502,10 +636,10 @@ class Sources:
                 x = x.copy()
                 std = s_std
                 if s0 is not None:
-                    x["scale"] = [s0]
+                    x[scale_block] = [s0]
                 else:
                     assert scale_std_frac is not None
-                    std = scale_std_frac * float(x["scale"][0])
+                    std = scale_std_frac * float(x[scale_block][0])
                 P = P.copy()
                 P[i_s, :] = 0.0
                 P[:, i_s] = 0.0
@@ -514,7 +648,7 @@ class Sources:
 
         return apply
 
-    def _map_from_session(self, block: str, tie: MapTie, T: F) -> Any:
+    def _map_from_session(self, block: str, tie: MapTie, T: F, scale_block: str = "scale") -> Any:
         """A map known from an earlier run: move the whole estimate into that run's world (a yaw and a
         translation: both worlds are gravity aligned), then take the stored tie and scale."""
         l, R_is = T[:3, 3], T[:3, :3]
@@ -542,8 +676,8 @@ class Sources:
                 J[sl, sl] = Rz
             P = J @ flt.P @ J.T
             x[block] = (tie.p_world_map, tie.R_world_map)
-            x["scale"] = [tie.scale]
-            idx = lay.indices([block, "scale"])
+            x[scale_block] = [tie.scale]
+            idx = lay.indices([block, scale_block])
             P[idx, :] = 0.0
             P[:, idx] = 0.0
             P[np.ix_(idx, idx)] = tie.covariance
@@ -558,10 +692,13 @@ class Sources:
         out = MapSession(self.c.map_frame)
         for fid, vm in self.vmaps.items():
             p_wv, R_wv = x[vm.block]
-            s = float(x["scale"][0])
-            idx = lay.indices([vm.block, "scale"])
+            s = float(x[vm.scale_block][0])
+            idx = lay.indices([vm.block, vm.scale_block])
             out.maps[fid] = MapTie(fid, p_wv - R_wv @ vm.origin / s, R_wv.copy(), s, P[np.ix_(idx, idx)].copy(),
                                    np.array(vm.keyframes).reshape(-1, 3))
+        for fid, (into, sim) in self.merged.items():  # a merged map: its tie through the older map's
+            if into in out.maps:
+                out.maps[fid] = merge_ties(out.maps[into], sim, fid)
         return out
 
     def tracker_prior(self, t_ns: int) -> PosePrior | None:
@@ -575,6 +712,6 @@ class Sources:
         x = self.engine.flt.x
         T = self.T_imu_sensor[port]
         p_wv, R_wv = x[vm.block]
-        z_p = vm.origin + float(x["scale"][0]) * R_wv.T @ (x["p"] + x["R"] @ T[:3, 3] - p_wv)
+        z_p = vm.origin + float(x[vm.scale_block][0]) * R_wv.T @ (x["p"] + x["R"] @ T[:3, 3] - p_wv)
         z_R = R_wv.T @ x["R"] @ T[:3, :3]
         return PosePrior(t_ns, z_p, Rotation.from_matrix(z_R).as_quat(), fid, child)

@@ -3,10 +3,11 @@
 Optional inputs: ``prior`` (poses, e.g. IMU dead reckoning or the fusion graph) and ``prior_twist``
 (velocities); either gives the motion model the camera's relative motion between two frames.  ``control``
 takes :class:`~fusionkit.core.types.PosePrior` feedback (the fusion graph's prediction of the camera in
-this tracker's own map, in map units; used first).  After a map reset the poses carry a new frame id
-(``<world_frame>_<k>`` for the k-th new map), so that a consumer can tell the maps apart.  Without
-``camera.intrinsics`` in the configuration, the camera of the first frame is taken from the recording's
-calibration (``NodeContext.calibration``).
+this tracker's own map, in map units; used first) and :class:`~fusionkit.core.types.MapRescale` (multiply
+the current map by a factor, e.g. to make it metric; a rescale of another map is ignored).  After a map
+reset the poses carry a new frame id (``<world_frame>_<k>`` for the k-th new map), so that a consumer can
+tell the maps apart.  Without ``camera.intrinsics`` in the configuration, the camera of the first frame is
+taken from the recording's calibration (``NodeContext.calibration``).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from fusionkit.core.frames import exp_so3, inv_se3
 from fusionkit.core.node import NodeContext
 from fusionkit.core.profiling import TaskRecord
-from fusionkit.core.types import CameraFrame, PoseEstimate, PosePrior, Record, TwistEstimate
+from fusionkit.core.types import CameraFrame, MapRescale, PoseEstimate, PosePrior, Record, TwistEstimate
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.config import OrbTrackerConfig
 from fusionkit.plugins.orb_tracker.features import to_grey
@@ -117,6 +118,8 @@ class OrbTracker:
                     self._control_poses.append((record.t_ns, _matrix(record.p_m, record.quat_xyzw)))
                 else:
                     self.ctx.count("control_priors_other_map")
+            elif isinstance(record, MapRescale):
+                self._rescale(record)
             return
         if port == "prior":
             if isinstance(record, PoseEstimate):
@@ -159,6 +162,26 @@ class OrbTracker:
         if state != LOST:
             self._T_w_c_last = inv_se3(T_c_w)
         self._emit(record.t_ns, state)
+
+    def _rescale(self, rec: MapRescale) -> None:
+        """A whole-map scale correction: the map, the last pose and the stored priors in map units."""
+        if self.tracker is None or rec.frame_id != self.map_frame or self.tracker.state == INITIALIZING:
+            self.ctx.count("control_rescales_other_map")
+            return
+        k = float(rec.factor)
+        try:
+            self.tracker.rescale_map(k)
+        except ValueError as exc:
+            self.ctx.log.warning("%s: MapRescale at t_ns=%d ignored: %s", self.name, rec.t_ns, exc)
+            return
+        self._T_w_c_last = self._T_w_c_last.copy()
+        self._T_w_c_last[:3, 3] *= k
+        for i, (t, T) in enumerate(self._control_poses):
+            T = T.copy()
+            T[:3, 3] *= k
+            self._control_poses[i] = (t, T)
+        self.ctx.count("control_map_rescales")
+        self.ctx.log.info("%s: map %r multiplied by %.5f at t_ns=%d", self.name, rec.frame_id, k, rec.t_ns)
 
     def _emit(self, t_ns: int, state: str) -> None:
         T = self._T_w_c_last
