@@ -257,12 +257,16 @@ class FusionConfig(StrictModel):
                                 "vmap0, scale<i> for vmap<i>): a tracker's new map after a loss has a unit of "
                                 "its own, found anew (init.scale / init.scale_std, or its baseline) while the "
                                 "old map keeps its scale; False: every map shares one scale")
-    merge_returning_maps: bool = Field(True, description="When a visual source's poses return to an older map "
-                                       "after a newer one (a tracker relocalized in a map it had before), tie "
-                                       "the older map again at the current estimate (no jump), express the "
-                                       "newer map by it (its later poses are fused in the older map) and free "
-                                       "the newer map's block; counted as visual_maps_merged; False: the older "
-                                       "map's tie is used as it was")
+    merge_returning_maps: Literal["retie", "correct", "off"] = Field(
+        "retie", description="When a visual source's poses return to an older map after a newer one (a tracker "
+                             "relocalized in a map it had before), the newer map is expressed by the older "
+                             "one (its later poses are fused in the older map, its session tie follows the "
+                             "older map's) and its block is freed; counted as visual_maps_merged.  retie: the "
+                             "older map is tied again at the current estimate (the output does not jump; drift "
+                             "since the older map was left stays); correct: the returning pose is fused against "
+                             "the older map's tie, ungated (the map output takes the correction like a loop "
+                             "closure, the odom output does not jump); off: no merge, the older tie is used as "
+                             "it was")
     map_rescale: MapRescaleConfig | None = Field(None, description="Send the tracker whole-map scale "
                                                  "corrections so that its map becomes metric; None: never")
     init: InitConfig = Field(default_factory=InitConfig, description="How the filter starts")

@@ -206,7 +206,7 @@ class Sources:
         vm = self.vmaps.get(rec.frame_id)
         self._window_pose(port, src, rec, z, T)
         newer = None if vm is None or self.prior_map is None else self.vmaps.get(self.prior_map[1])
-        if (self.c.merge_returning_maps and vm is not None and newer is not None and newer is not vm
+        if (self.c.merge_returning_maps != "off" and vm is not None and newer is not None and newer is not vm
                 and newer.port == port and newer.first_t_ns > vm.last_t_ns):
             self._merge(port, src, rec, z, vm, newer)
             return None
@@ -331,8 +331,9 @@ class Sources:
                newer: VisualMap) -> None:
         """The source's poses are back in an older map ``vm`` after ``newer``: tie the older map again at
         the current estimate (an init-only measurement: the output does not jump; the map keeps its own
-        scale), express the newer map by it (``merged``: its later poses are fused in the older map, its
-        session tie follows the older map's) and free the newer map's block."""
+        scale; ``correct``: after fusing the pose against the older tie), express the newer map by it
+        (``merged``: its later poses are fused in the older map, its session tie follows the older map's)
+        and free the newer map's block."""
         assert self.engine is not None
         T = self.T_imu_sensor[port]
         fid_new = next(k for k, v in self.vmaps.items() if v is newer)
@@ -342,6 +343,18 @@ class Sources:
             s, n_p = float(self.engine.flt.x[vm.scale_block][0]), len(model.pos_axes)
             R[:n_p, :] *= s
             R[:, :n_p] *= s
+        # raw older <- raw newer from the one camera pose both maps hold now: the measured one in the older
+        # map and the filter's in the newer (z_n = o_n + s_n R_wnᵀ (p + R l - p_wn), R_zn = R_wnᵀ R R_is)
+        x = self.engine.flt.x
+        p_wn, R_wn = x[newer.block]
+        s_o, s_n = float(x[vm.scale_block][0]), float(x[newer.scale_block][0])
+        z_n = newer.origin + s_n * R_wn.T @ (x["p"] + x["R"] @ T[:3, 3] - p_wn)
+        R_on = z[1] @ (R_wn.T @ x["R"] @ T[:3, :3]).T
+        k = s_o / s_n
+        sim = Sim3(k, R_on, z[0] - k * R_on @ z_n)
+        if self.c.merge_returning_maps == "correct":  # the older tie as it was: a loop-closure-like update
+            result = self.engine.measure(rec.t_ns, Measurement(port, model, (z[0] - vm.origin, z[1]), R, None))
+            self.ctx.count(f"{port}_{result}")
         vm.origin = z[0].copy()
         vm.anchor_t_ns = vm.last_t_ns = rec.t_ns
         vm.turned_rad, vm.scale_var_rel, vm.after_turn, vm.last_R = 0.0, 0.0, False, z[1]
@@ -349,13 +362,6 @@ class Sources:
         anchor = Measurement(port, model, (np.zeros(3), z[1]), R, None, init_only=True)
         anchor.on_apply = self._map_initializer(vm.block, T, src, scale_block=vm.scale_block)
         self.engine.measure(rec.t_ns, anchor)
-        # raw older <- raw newer through the world:  z_old = o + s_o R_wo^T (p_wn + R_wn (z_new - o_n) / s_n - p_wo)
-        x = self.engine.flt.x
-        (p_wo, R_wo), (p_wn, R_wn) = x[vm.block], x[newer.block]
-        s_o, s_n = float(x[vm.scale_block][0]), float(x[newer.scale_block][0])
-        R_on = R_wo.T @ R_wn
-        k = s_o / s_n
-        sim = Sim3(k, R_on, vm.origin + s_o * R_wo.T @ (p_wn - p_wo) - k * R_on @ newer.origin)
         self.merged[fid_new] = (rec.frame_id, sim)
         for fid, (into, s2) in list(self.merged.items()):  # maps merged into the newer one follow it
             if into == fid_new:
