@@ -144,6 +144,9 @@ class InitConfig(StrictModel):
                               "world origin, velocity 0 with velocity_std_m_s, gyro bias 0 (may be moving)")
     static_samples: int = Field(200, ge=1, description="IMU samples averaged for the static start (and for "
                                                        "the tilt of a gps_track before_track start)")
+    yaw_rad: float = Field(0.0, ge=-3.15, le=3.15, description="static: the world's yaw of the start, rad (0: "
+                           "the start's heading is the world's x axis; a map session moves the output into "
+                           "its own world whatever this is)")
     position_std_m: float = Field(0.01, gt=0, description="Initial position sigma, m")
     velocity_std_m_s: float = Field(0.01, gt=0, description="Initial velocity sigma, m/s")
     tilt_std_rad: float = Field(0.02, gt=0, description="Initial roll/pitch sigma, rad")

@@ -224,7 +224,8 @@ class FusionEkf:
             return
         w = np.mean([s[0] for s in self._static], axis=0)
         f = np.mean([s[1] for s in self._static], axis=0)
-        x0 = State(self.layout, {"R": tilt_from_gravity(f), "bg": w})
+        x0 = State(self.layout, {"R": exp_so3_fast(np.array([0.0, 0.0, self.c.init.yaw_rad])) @ tilt_from_gravity(f),
+                                 "bg": w})
         self._static.clear()
         self._start(rec.t_ns, x0)
 
