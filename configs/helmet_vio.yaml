@@ -44,6 +44,12 @@ nodes:
       gyro_random_walk: 1.9393e-5      # rad/s^2/sqrt(Hz)
       scale_random_walk: 1.0e-3        # a monocular map's scale drifts: (visual units per metre)/sqrt(s)
       max_visual_maps: 3               # the tracker's first map and two more (then the oldest block is reused)
+      per_map_scale: true              # each map its own scale block (a new map after a reset has its own unit)
+      merge_returning_maps: retie      # poses back in an older map: tie it again at the estimate (no jump),
+                                       # the newer map expressed by it, its block freed (correct / off)
+      map_rescale: null                # whole-map scale corrections sent to the tracker (MapRescale on
+                                       # tracker_prior), e.g. {settled_std_frac: 0.02, deadband_frac: 0.05,
+                                       # min_interval_s: 5, min_poses: 20}; null: never (see the issue-8 note)
       tracker_prior_every: 1           # send the tracker its camera pose predicted in its map every IMU sample
       imu_frame: imu0                  # the IMU frame of the rig
       output_decimation: 10            # 20 Hz output

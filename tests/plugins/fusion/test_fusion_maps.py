@@ -162,7 +162,7 @@ def test_new_map_gets_its_own_scale_without_a_jump_or_gap(walk: dict[str, Any], 
     assert abs(session.maps["map"].scale / 0.25 - 1) < 0.03, session.maps["map"].scale
     assert abs(session.maps["map_1"].scale / 0.8 - 1) < 0.03, session.maps["map_1"].scale
     # one shared scale (per_map_scale off): the first map's unit is lost with the new map
-    run(walk, SimTracker(walk, _reset, UNITS), tmp_path / "shared")
+    run(walk, SimTracker(walk, _reset, UNITS), tmp_path / "shared", per_map_scale=False)
     old = load_session(tmp_path / "shared" / "map_session.json").maps["map"].scale
     assert abs(old / 0.25 - 1) > 0.5, old
 
@@ -173,7 +173,7 @@ def test_a_new_map_tied_at_once_starts_its_own_scale(walk: dict[str, Any]) -> No
     init = yaml.safe_load((REPO / "configs" / "helmet_vio.yaml").read_text())["nodes"]["fusion"]["params"]["init"]
     init["scale_baseline_m"] = None
     own = run(walk, SimTracker(walk, _reset, UNITS), per_map_scale=True, init=init)
-    shared = run(walk, SimTracker(walk, _reset, UNITS), init=init)
+    shared = run(walk, SimTracker(walk, _reset, UNITS), init=init, per_map_scale=False)
     assert abs(own["scales"]["map_1"] / 0.8 - 1) < 0.03, own["scales"]
     assert own["counters"].get("updates_rejected", 0) == 0, own["counters"]
     assert shared["counters"].get("updates_rejected", 0) > 0, shared["counters"]  # measured 5, and a scale reset
@@ -243,9 +243,9 @@ if __name__ == "__main__":  # figures for the note
         "init"]
     no_baseline["scale_baseline_m"] = None
     for name, plan, kw, win in (
-            ("reset, shared scale", _reset, {}, (9.5, 13.0)),
+            ("reset, shared scale", _reset, {"per_map_scale": False}, (9.5, 13.0)),
             ("reset, per_map_scale", _reset, {"per_map_scale": True}, (9.5, 13.0)),
-            ("reset, no baseline, shared", _reset, {"init": no_baseline}, (10.0, 13.0)),
+            ("reset, no baseline, shared", _reset, {"init": no_baseline, "per_map_scale": False}, (10.0, 13.0)),
             ("reset, no baseline, per_map", _reset, {"init": no_baseline, "per_map_scale": True}, (10.0, 13.0)),
             ("relocalized, merge off", _relocalized, {"per_map_scale": True, "merge_returning_maps": "off"},
              (14.9, 16.0)),
