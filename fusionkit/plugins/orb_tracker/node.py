@@ -174,8 +174,8 @@ class OrbTracker:
             mapper.wait_idle()  # no local BA in flight that would write positions in the old units
         elif mapper.threaded:  # a held BA solution would reach the map in the old units
             self.ctx.count("control_rescales_pipelined")
-            self.ctx.log.warning("%s: MapRescale with mapping 'pipelined': a local BA solved before it still reaches the map "
-                                 "in the old units", self.name)
+            self.ctx.log.warning("%s: MapRescale with mapping 'pipelined': a local BA solved before it still "
+                                 "reaches the map in the old units", self.name)
         try:
             self.tracker.rescale_map(k)
         except ValueError as exc:
