@@ -43,6 +43,30 @@ def unique_best(q: IntArr, t: IntArr, dist: NDArray[np.int64]) -> tuple[IntArr, 
     return q[keep], t[keep], dist[keep]
 
 
+#: Side of the cells of a frame's keypoint grid (ideal pixels): the window search's bins.
+GRID_CELL_PX = 8.0
+
+
+class _KeypointGrid:
+    """A frame's keypoints binned in square cells, sorted by cell: the keypoints of a run of cells in
+    one row of the grid are one contiguous slice of ``order``."""
+
+    def __init__(self, un: NDArray[np.float64], cell: float = GRID_CELL_PX) -> None:
+        self.cell = cell
+        self.x0 = float(un[:, 0].min())
+        self.y0 = float(un[:, 1].min())
+        cx = ((un[:, 0] - self.x0) / cell).astype(np.int64)
+        cy = ((un[:, 1] - self.y0) / cell).astype(np.int64)
+        self.gw = int(cx.max()) + 1
+        self.gh = int(cy.max()) + 1
+        cid = cy * self.gw + cx
+        self.order = np.argsort(cid, kind="stable")
+        self.start = np.zeros(self.gw * self.gh + 1, dtype=np.int64)
+        np.cumsum(np.bincount(cid, minlength=self.gw * self.gh), out=self.start[1:])
+        self.x = un[self.order, 0].copy()
+        self.y = un[self.order, 1].copy()
+
+
 def _tree(feats: Features) -> cKDTree:
     tree = getattr(feats, "_tree", None)
     if tree is None:
@@ -51,25 +75,19 @@ def _tree(feats: Features) -> cKDTree:
     return tree
 
 
-def match_windowed(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Features,
-                   radius: NDArray[np.float64], *, oct_lo: NDArray[np.int64] | None = None,
-                   oct_hi: NDArray[np.int64] | None = None, max_dist: int = TH_HIGH, ratio: float = 0.9,
-                   available: NDArray[np.bool_] | None = None, k: int = 24,
-                   ratio_same_level: bool = False) -> tuple[IntArr, IntArr]:
-    """Match M predicted positions (ideal pixels, with descriptors) to the frame's keypoints nearby.
+def _grid(feats: Features) -> _KeypointGrid:
+    grid = getattr(feats, "_grid", None)
+    if grid is None:
+        grid = _KeypointGrid(feats.un)
+        feats._grid = grid  # type: ignore[attr-defined]
+    return grid
 
-    A candidate lies within ``radius[i]`` of ``uv[i]`` and, when given, has an octave in
-    ``[oct_lo[i], oct_hi[i]]``; the best is kept if its distance is at most ``max_dist`` and below
-    ``ratio`` times the second best (with ``ratio_same_level``, only when both are on the same
-    pyramid level, as ORB-SLAM does).  Each keypoint goes to one query at most.
-    Returns (query indices, keypoint indices).
-    """
-    empty = np.zeros(0, dtype=np.intp)
-    tree = _tree(feats)
-    if tree is None or len(uv) == 0:
-        return empty, empty
-    k = min(k, len(feats))
-    r_max = float(np.max(radius))
+
+def _candidates_kdtree(tree: cKDTree, uv: NDArray[np.float64], radius: NDArray[np.float64], k: int,
+                       n: int, r_max: float) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """The ``k`` nearest keypoints of each query within ``r_max`` (k-d tree), ``(M, k)`` distances (inf:
+    none) and indices.  (The tree's order of keypoints at equal distances depends on ``r_max``, which
+    prunes its search: a subset of queries gives the same rows only with the same ``r_max``.)"""
     # the nearest few first; only queries whose few all lie in the window ask for all k
     k0 = min(k, 8)
     d_px, idx = tree.query(uv, k=k0, distance_upper_bound=r_max)
@@ -78,11 +96,26 @@ def match_windowed(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Feat
     if k > k0:
         more = np.flatnonzero(d_px[:, -1] <= radius)
         d_px = np.hstack([d_px, np.full((len(uv), k - k0), np.inf)])
-        idx = np.hstack([idx, np.full((len(uv), k - k0), len(feats), dtype=idx.dtype)])
+        idx = np.hstack([idx, np.full((len(uv), k - k0), n, dtype=idx.dtype)])
         if len(more):
             d2, i2 = tree.query(uv[more], k=k, distance_upper_bound=r_max)
             d_px[more] = np.asarray(d2).reshape(len(more), k)
             idx[more] = np.asarray(i2).reshape(len(more), k)
+    return d_px, idx
+
+
+def _match_rows_tree(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Features,
+                     radius: NDArray[np.float64], oct_lo: NDArray[np.int64] | None,
+                     oct_hi: NDArray[np.int64] | None, available: NDArray[np.bool_] | None, k: int,
+                     max_dist: int, ratio: float, ratio_same_level: bool,
+                     r_max: float) -> tuple[NDArray[np.bool_], IntArr, NDArray[np.int64]]:
+    """Per query: (matched, best keypoint, its distance), candidates from the k-d tree (the reference).
+
+    The candidates of a query fill a row of ``k`` columns in the tree's order of distance; the best and
+    second best are taken by one ``argsort`` of the row, so equal descriptor distances go to whichever
+    the sort puts first.
+    """
+    d_px, idx = _candidates_kdtree(_tree(feats), uv, radius, k, len(feats), r_max)
     valid = d_px <= radius[:, None]
     idx_c = np.where(valid, idx, 0)
     if oct_lo is not None and oct_hi is not None:
@@ -106,10 +139,146 @@ def match_windowed(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Feat
     if ratio_same_level and k > 1:
         same = feats.octave[idx_c[rows, order[:, 0]]] == feats.octave[idx_c[rows, order[:, 1]]]
         passes |= ~same
-    ok = (best <= max_dist) & passes
+    return (best <= max_dist) & passes, idx_c[rows, order[:, 0]], best
+
+
+def _match_rows_grid(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Features,
+                     radius: NDArray[np.float64], oct_lo: NDArray[np.int64] | None,
+                     oct_hi: NDArray[np.int64] | None, available: NDArray[np.bool_] | None, k: int,
+                     max_dist: int, ratio: float, ratio_same_level: bool) -> tuple[NDArray[np.bool_], IntArr,
+                                                                                NDArray[np.int64], IntArr]:
+    """:func:`_match_rows_tree`'s answer from the cell grid, for the queries where it is certain.
+
+    The keypoints in a query's window are read from the grid cells it covers.  Where at most ``k`` lie in
+    the window, the tree's ``k`` nearest hold them all, and the best candidate and the second distance
+    follow from the distances alone, whatever their order, unless two candidates tie for the best (or,
+    with ``ratio_same_level``, for the second, on different octaves).  Those queries, the ones with more
+    than ``k`` keypoints in the window and the ones with a keypoint at the tree's distance bound are
+    returned in the fourth array, for the tree to answer.
+    """
+    grid = _grid(feats)
+    m = len(uv)
+    r_max = float(np.max(radius))
+    pad = radius * (1.0 + 1e-9) + 1e-9  # cell ranges a little wide: the exact test comes after
+    inv = 1.0 / grid.cell
+
+    def cells(c: NDArray[np.float64], sign: float, origin: float, size: int) -> NDArray[np.int64]:
+        # cell index of the window's edge, clipped to [-1, size] before the integer cast (far points)
+        return np.clip(np.floor((c + sign * pad - origin) * inv), -1, size).astype(np.int64)
+
+    cx_lo = np.maximum(cells(uv[:, 0], -1.0, grid.x0, grid.gw), 0)
+    cx_hi = np.minimum(cells(uv[:, 0], 1.0, grid.x0, grid.gw), grid.gw - 1)
+    cy_lo = np.maximum(cells(uv[:, 1], -1.0, grid.y0, grid.gh), 0)
+    cy_hi = np.minimum(cells(uv[:, 1], 1.0, grid.y0, grid.gh), grid.gh - 1)
+    finite: NDArray[np.bool_] = np.isfinite(uv).all(axis=1)
+    n_rows = np.where((cx_hi >= cx_lo) & finite, np.maximum(cy_hi - cy_lo + 1, 0), 0)
+    # one span of cell-sorted keypoints per (query, cell row), then one pair per keypoint of the span
+    span_q = np.repeat(np.arange(m), n_rows)
+    first_span = np.cumsum(n_rows) - n_rows
+    base = (cy_lo[span_q] + (np.arange(len(span_q)) - first_span[span_q])) * grid.gw
+    a = grid.start[base + cx_lo[span_q]]
+    lens = grid.start[base + cx_hi[span_q] + 1] - a
+    pair_q = np.repeat(span_q, lens)
+    pos = np.repeat(a - (np.cumsum(lens) - lens), lens) + np.arange(len(pair_q))
+    # distances as the tree computes them: the square root of (u - x)^2 + (v - y)^2
+    dx = uv[pair_q, 0] - grid.x[pos]
+    dy = uv[pair_q, 1] - grid.y[pos]
+    d = np.sqrt(dx * dx + dy * dy)
+    keep = d <= radius[pair_q]
+    pair_q, pos, d = pair_q[keep], pos[keep], d[keep]
+    unsure = np.logical_not(finite)
+    unsure[pair_q[d >= r_max * (1.0 - 1e-12)]] = True  # at the tree's bound (it keeps d < r_max only)
+    crowded = np.bincount(pair_q, minlength=m) > k
+    if crowded.any():
+        # more than k keypoints in the window: the tree keeps the k nearest, found here by sorting the
+        # pairs of those queries by query and distance; a tie between the k-th and the next is left open
+        sel = np.flatnonzero(crowded[pair_q])
+        key = pair_q[sel] * (2.0 * r_max + 2.0) + d[sel]  # (rounding may merge keys, never swap them)
+        o = np.argsort(key)
+        sq, key = pair_q[sel[o]], key[o]
+        group = np.flatnonzero(np.r_[True, sq[1:] != sq[:-1]])
+        rank = np.arange(len(sq)) - np.repeat(group, np.diff(np.r_[group, len(sq)]))
+        last = np.flatnonzero(rank == k - 1)  # the k-th nearest (every crowded query has a k+1-th)
+        unsure[sq[last[key[last] == key[last + 1]]]] = True
+        drop = np.zeros(len(d), dtype=bool)
+        drop[sel[o[rank >= k]]] = True
+        keep = ~drop
+        pair_q, pos = pair_q[keep], pos[keep]
+    j = grid.order[pos]
+    valid = np.ones(len(j), dtype=bool)
+    if oct_lo is not None and oct_hi is not None:
+        o = feats.octave[j]
+        valid &= (o >= oct_lo[pair_q]) & (o <= oct_hi[pair_q])
+    if available is not None:
+        valid &= available[j]
+    pq, pj = pair_q[valid], j[valid]
+    best = np.full(m, 10_000, dtype=np.int64)
+    second = np.full(m, 10_000, dtype=np.int64)
+    t = np.zeros(m, dtype=np.intp)
+    if len(pq):
+        x = np.bitwise_xor(np.take(np.ascontiguousarray(desc).view(np.uint64), pq, axis=0),
+                           np.take(np.ascontiguousarray(feats.desc).view(np.uint64), pj, axis=0))
+        c = np.bitwise_count(x)
+        hd = c[:, 0].astype(np.int64) + c[:, 1] + c[:, 2] + c[:, 3]
+        # the pairs come grouped by query: minima by segments
+        starts = np.flatnonzero(np.r_[True, pq[1:] != pq[:-1]])
+        gq = pq[starts]
+        best[gq] = np.minimum.reduceat(hd, starts)
+        is_min = hd == best[pq]
+        n_min = np.bincount(pq[is_min], minlength=m)
+        t[pq[is_min]] = pj[is_min]
+        unsure |= (n_min >= 2) & (best <= max_dist)  # a tie for the best: the sort's order decides
+        hd2 = np.where(is_min, 10_000, hd)
+        second[gq] = np.minimum.reduceat(hd2, starts)
+        passes = (best < ratio * second) | (second >= 10_000)
+        if ratio_same_level:
+            is2 = (hd2 == second[pq]) & (second[pq] < 10_000)
+            same2 = is2 & (feats.octave[pj] == feats.octave[t[pq]])
+            n2 = np.bincount(pq[is2], minlength=m)
+            ns = np.bincount(pq[same2], minlength=m)
+            # the second's octave decides only when the ratio fails; with several seconds on mixed
+            # octaves, which one the sort puts first decides
+            unsure |= (ns > 0) & (ns < n2) & ~passes & (best <= max_dist)
+            passes |= ns == 0
+    else:
+        passes = np.ones(m, dtype=bool)
+    return (best <= max_dist) & passes, t, best, np.flatnonzero(unsure)
+
+
+def match_windowed(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Features,
+                   radius: NDArray[np.float64], *, oct_lo: NDArray[np.int64] | None = None,
+                   oct_hi: NDArray[np.int64] | None = None, max_dist: int = TH_HIGH, ratio: float = 0.9,
+                   available: NDArray[np.bool_] | None = None, k: int = 24,
+                   ratio_same_level: bool = False, use_tree: bool = False) -> tuple[IntArr, IntArr]:
+    """Match M predicted positions (ideal pixels, with descriptors) to the frame's keypoints nearby.
+
+    A candidate is one of the ``k`` keypoints nearest to ``uv[i]`` that lies within ``radius[i]`` and,
+    when given, has an octave in ``[oct_lo[i], oct_hi[i]]``; the best is kept if its distance is at
+    most ``max_dist`` and below ``ratio`` times the second best (with ``ratio_same_level``, only when
+    both are on the same pyramid level, as ORB-SLAM does).  Each keypoint goes to one query at most.
+    The windows are read from a cell grid of the keypoints, and a k-d tree answers the queries the grid
+    leaves open (:func:`_match_rows_grid`); ``use_tree`` answers them all by the tree (the reference:
+    the matches are the same).
+    Returns (query indices, keypoint indices).
+    """
+    empty = np.zeros(0, dtype=np.intp)
+    if len(feats) == 0 or len(uv) == 0:
+        return empty, empty
+    k = min(k, len(feats))
+    r_max = float(np.max(radius))
+    args = (oct_lo, oct_hi, available, k, max_dist, ratio, ratio_same_level)
+    if use_tree or k < 2:
+        ok, t, best = _match_rows_tree(uv, desc, feats, radius, *args, r_max)
+    else:
+        ok, t, best, unsure = _match_rows_grid(uv, desc, feats, radius, *args)
+        if len(unsure):
+            lo = None if oct_lo is None else oct_lo[unsure]
+            hi = None if oct_hi is None else oct_hi[unsure]
+            ok[unsure], t[unsure], best[unsure] = _match_rows_tree(
+                uv[unsure], desc[unsure], feats, radius[unsure], lo, hi, available, k, max_dist, ratio,
+                ratio_same_level, r_max)
     q = np.flatnonzero(ok)
-    t = idx_c[q, order[q, 0]]
-    q, t, _ = unique_best(q, t, best[q])
+    q, t, _ = unique_best(q, t[q], best[q])
     return q, t
 
 

@@ -70,6 +70,43 @@ def test_grid_matcher_equals_the_brute_force_reference(seed: int, ratio: float, 
     assert got == want
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_grid_window_search_gives_the_k_d_trees_matches(seed: int) -> None:
+    """The cell-grid search against the k-d tree reference (``use_tree``), array for array, where the tree's
+    order decides: crowded windows (more than 24 keypoints), keypoints at equal distances (duplicated
+    positions), equal descriptor distances (few distinct descriptors), windows outside the image."""
+    rng = np.random.default_rng(seed)
+    n, m = 900, 800
+    un = rng.uniform([-20.0, -10.0], [770.0, 490.0], (n, 2))
+    un[:250] = rng.uniform([100.0, 100.0], [160.0, 140.0], (250, 2))  # a crowded patch
+    un[250:300] = un[300:350]  # keypoints at the same place (equal distances to any query)
+    un[350:380] = np.round(un[350:380])
+    octave = rng.integers(0, 8, n).astype(np.int32)
+    palette = rng.integers(0, 256, (12, 32), dtype=np.uint8)  # few descriptors: many equal distances
+    base = palette[rng.integers(0, 12, n)]
+    feats = Features(un, un, octave, np.ones(n, np.float32), base)
+    src = rng.integers(0, n, m)
+    uv = un[src] + rng.normal(0.0, 4.0, (m, 2))
+    uv[:40] = np.round(uv[:40])  # symmetric to the rounded keypoints
+    uv[40:60] = rng.uniform([-400.0, -400.0], [1200.0, 900.0], (20, 2))
+    uv[60] = [1e300, -1e300]
+    desc = palette[rng.integers(0, 12, m)].copy()
+    desc[::3, 0] ^= 1
+    octq = octave[src].astype(np.int64)
+    radius = rng.choice([4.0, 10.0, 30.0, 60.0], m) * 1.2 ** octq
+    available = rng.random(n) > 0.1
+    n_cases = 0
+    for ratio, same_level, avail, lo in ((0.8, True, available, octq - 1), (np.inf, False, None, octq - 1),
+                                         (0.9, False, available, None), (0.75, True, None, octq - 2)):
+        kw = {"oct_lo": lo, "oct_hi": None if lo is None else lo + 2, "max_dist": 100, "ratio": ratio,
+              "available": avail, "ratio_same_level": same_level}
+        q, t = match_windowed(uv, desc, feats, radius, **kw)  # type: ignore[arg-type]
+        q_ref, t_ref = match_windowed(uv, desc, feats, radius, use_tree=True, **kw)  # type: ignore[arg-type]
+        assert q.tolist() == q_ref.tolist() and t.tolist() == t_ref.tolist()
+        n_cases += len(q)
+    assert n_cases > 400  # the cases are not trivial
+
+
 def test_grid_matcher_empty_inputs() -> None:
     feats = Features(np.array([[10.0, 10.0]]), np.array([[10.0, 10.0]]), np.zeros(1, np.int32),
                      np.ones(1, np.float32), np.zeros((1, 32), np.uint8))
