@@ -170,7 +170,7 @@ def _match_rows_grid(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Fe
     cx_hi = np.minimum(cells(uv[:, 0], 1.0, grid.x0, grid.gw), grid.gw - 1)
     cy_lo = np.maximum(cells(uv[:, 1], -1.0, grid.y0, grid.gh), 0)
     cy_hi = np.minimum(cells(uv[:, 1], 1.0, grid.y0, grid.gh), grid.gh - 1)
-    finite: NDArray[np.bool_] = np.isfinite(uv).all(axis=1)
+    finite = np.asarray(np.isfinite(uv).all(axis=1), dtype=bool)
     n_rows = np.where((cx_hi >= cx_lo) & finite, np.maximum(cy_hi - cy_lo + 1, 0), 0)
     # one span of cell-sorted keypoints per (query, cell row), then one pair per keypoint of the span
     span_q = np.repeat(np.arange(m), n_rows)
