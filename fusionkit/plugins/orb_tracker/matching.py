@@ -51,7 +51,7 @@ class _KeypointGrid:
     """A frame's keypoints binned in square cells, sorted by cell: the keypoints of a run of cells in
     one row of the grid are one contiguous slice of ``order``."""
 
-    def __init__(self, un: NDArray[np.float64], cell: float = GRID_CELL_PX) -> None:
+    def __init__(self, un: NDArray[np.float64], octave: NDArray[np.int32], cell: float = GRID_CELL_PX) -> None:
         self.cell = cell
         self.x0 = float(un[:, 0].min())
         self.y0 = float(un[:, 1].min())
@@ -65,6 +65,7 @@ class _KeypointGrid:
         np.cumsum(np.bincount(cid, minlength=self.gw * self.gh), out=self.start[1:])
         self.x = un[self.order, 0].copy()
         self.y = un[self.order, 1].copy()
+        self.octave = octave[self.order]
 
 
 def _tree(feats: Features) -> cKDTree:
@@ -78,7 +79,7 @@ def _tree(feats: Features) -> cKDTree:
 def _grid(feats: Features) -> _KeypointGrid:
     grid = getattr(feats, "_grid", None)
     if grid is None:
-        grid = _KeypointGrid(feats.un)
+        grid = _KeypointGrid(feats.un, feats.octave)
         feats._grid = grid  # type: ignore[attr-defined]
     return grid
 
@@ -181,37 +182,34 @@ def _match_rows_grid(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Fe
     pair_q = np.repeat(span_q, lens)
     pos = np.repeat(a - (np.cumsum(lens) - lens), lens) + np.arange(len(pair_q))
     # distances as the tree computes them: the square root of (u - x)^2 + (v - y)^2
-    dx = uv[pair_q, 0] - grid.x[pos]
-    dy = uv[pair_q, 1] - grid.y[pos]
+    dx = np.ascontiguousarray(uv[:, 0]).take(pair_q) - grid.x.take(pos)
+    dy = np.ascontiguousarray(uv[:, 1]).take(pair_q) - grid.y.take(pos)
     d = np.sqrt(dx * dx + dy * dy)
-    keep = d <= radius[pair_q]
-    pair_q, pos, d = pair_q[keep], pos[keep], d[keep]
+    inside = d <= radius.take(pair_q)
     unsure = np.logical_not(finite)
-    unsure[pair_q[d >= r_max * (1.0 - 1e-12)]] = True  # at the tree's bound (it keeps d < r_max only)
-    crowded = np.bincount(pair_q, minlength=m) > k
+    unsure[pair_q[inside & (d >= r_max * (1.0 - 1e-12))]] = True  # at the tree's bound (it keeps d < r_max)
+    cand = inside.copy()
+    if oct_lo is not None and oct_hi is not None:
+        o = grid.octave.take(pos)
+        cand &= (o >= oct_lo.take(pair_q)) & (o <= oct_hi.take(pair_q))
+    if available is not None:
+        cand &= available.take(grid.order).take(pos)
+    count = np.bincount(pair_q, weights=inside, minlength=m).astype(np.int64)
+    crowded = count > k
     if crowded.any():
         # more than k keypoints in the window: the tree keeps the k nearest, found here by sorting the
         # pairs of those queries by query and distance; a tie between the k-th and the next is left open
-        sel = np.flatnonzero(crowded[pair_q])
+        sel = np.flatnonzero(inside & crowded.take(pair_q))
         key = pair_q[sel] * (2.0 * r_max + 2.0) + d[sel]  # (rounding may merge keys, never swap them)
         o = np.argsort(key)
         sq, key = pair_q[sel[o]], key[o]
-        group = np.flatnonzero(np.r_[True, sq[1:] != sq[:-1]])
-        rank = np.arange(len(sq)) - np.repeat(group, np.diff(np.r_[group, len(sq)]))
+        n_in = count[crowded]  # the crowded queries come in increasing order, each with its pairs
+        rank = np.arange(len(sq)) - np.repeat(np.cumsum(n_in) - n_in, n_in)
         last = np.flatnonzero(rank == k - 1)  # the k-th nearest (every crowded query has a k+1-th)
         unsure[sq[last[key[last] == key[last + 1]]]] = True
-        drop = np.zeros(len(d), dtype=bool)
-        drop[sel[o[rank >= k]]] = True
-        keep = ~drop
-        pair_q, pos = pair_q[keep], pos[keep]
-    j = grid.order[pos]
-    valid = np.ones(len(j), dtype=bool)
-    if oct_lo is not None and oct_hi is not None:
-        o = feats.octave[j]
-        valid &= (o >= oct_lo[pair_q]) & (o <= oct_hi[pair_q])
-    if available is not None:
-        valid &= available[j]
-    pq, pj = pair_q[valid], j[valid]
+        cand[sel[o[rank >= k]]] = False
+    keep = np.flatnonzero(cand)
+    pq, pj = pair_q.take(keep), grid.order.take(pos.take(keep))
     best = np.full(m, 10_000, dtype=np.int64)
     second = np.full(m, 10_000, dtype=np.int64)
     t = np.zeros(m, dtype=np.intp)
