@@ -201,13 +201,13 @@ def _match_rows_grid(uv: NDArray[np.float64], desc: NDArray[np.uint8], feats: Fe
         # pairs of those queries by query and distance; a tie between the k-th and the next is left open
         sel = np.flatnonzero(inside & crowded.take(pair_q))
         key = pair_q[sel] * (2.0 * r_max + 2.0) + d[sel]  # (rounding may merge keys, never swap them)
-        o = np.argsort(key)
-        sq, key = pair_q[sel[o]], key[o]
+        by_key = np.argsort(key)
+        sq, key = pair_q[sel[by_key]], key[by_key]
         n_in = count[crowded]  # the crowded queries come in increasing order, each with its pairs
         rank = np.arange(len(sq)) - np.repeat(np.cumsum(n_in) - n_in, n_in)
         last = np.flatnonzero(rank == k - 1)  # the k-th nearest (every crowded query has a k+1-th)
         unsure[sq[last[key[last] == key[last + 1]]]] = True
-        cand[sel[o[rank >= k]]] = False
+        cand[sel[by_key[rank >= k]]] = False
     keep = np.flatnonzero(cand)
     pq, pj = pair_q.take(keep), grid.order.take(pos.take(keep))
     best = np.full(m, 10_000, dtype=np.int64)
