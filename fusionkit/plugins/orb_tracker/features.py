@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import attrgetter
 
 import cv2
 import numpy as np
@@ -11,6 +12,8 @@ from numpy.typing import NDArray
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 
 __all__ = ["Features", "OrbExtractor", "bucket_keypoints", "hamming", "to_grey"]
+
+_RESPONSE, _OCTAVE, _ANGLE = attrgetter("response"), attrgetter("octave"), attrgetter("angle")
 
 
 @dataclass
@@ -112,14 +115,15 @@ class OrbExtractor:
         if desc is None or not kps:
             return Features.empty()
         xy = cv2.KeyPoint_convert(kps).astype(np.float64)  # type: ignore[attr-defined]
-        resp = np.fromiter((k.response for k in kps), dtype=np.float32, count=len(kps))
+        n = len(kps)
+        # the attributes of every keypoint by C-level getters (no Python frame per keypoint), then kept ones
+        resp = np.fromiter(map(_RESPONSE, kps), dtype=np.float32, count=n)
         h, w = grey.shape[:2]
         keep = bucket_keypoints(xy, resp, self.n_features, w, h, *self.grid)
-        kept = [kps[i] for i in keep]
         desc = desc[keep]
         px = xy[keep]
-        octave = np.fromiter((k.octave for k in kept), dtype=np.int32, count=len(kept)) & 0xFF
+        octave = np.fromiter(map(_OCTAVE, kps), dtype=np.int32, count=n)[keep] & 0xFF
         resp = resp[keep]
-        angle = np.fromiter((k.angle for k in kept), dtype=np.float32, count=len(kept))
+        angle = np.fromiter(map(_ANGLE, kps), dtype=np.float32, count=n)[keep]
         un = camera.undistort_px(px) if camera is not None else px.copy()
         return Features(px, un, octave, resp, np.ascontiguousarray(desc, dtype=np.uint8), angle)

@@ -104,6 +104,12 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
     B[1, 1] = 1.0
     Bf = B.reshape(6, 2 * n)
     damp = 1e-9 * np.eye(6)
+    ff = f * f
+    res = np.empty((2, n))
+    s2 = np.empty((2, n))
+    BfS = np.empty_like(Bf)
+    e2 = np.empty(n)
+    w = np.empty(n)
     for _round in range(rounds):
         w_in = isig2 * inlier
         for _ in range(iterations):
@@ -113,10 +119,17 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
             z = np.maximum(Xc[2], 1e-6)
             iz = 1.0 / z
             N = Xc[:2] * iz
-            res = N * f + c0
-            e2 = np.einsum("ij,ij->j", res, res) * isig2
+            np.multiply(N, f, out=res)
+            res += c0
+            np.multiply(res[0], res[0], out=e2)  # (the same sums as einsum("ij,ij->j", res, res))
+            e2 += res[1] * res[1]
+            e2 *= isig2
             # Huber IRLS weight on the whitened error (sqrt(delta2 / e2) beyond delta2); outliers weigh nothing
-            w = w_in * np.minimum(1.0, np.sqrt(delta2 / np.maximum(e2, 1e-300)))
+            np.maximum(e2, 1e-300, out=w)
+            np.divide(delta2, w, out=w)
+            np.sqrt(w, out=w)
+            np.minimum(1.0, w, out=w)
+            w *= w_in
             np.negative(N, out=B[2])
             np.multiply(N, y, out=B[3])
             B[3, 1] += z
@@ -126,8 +139,12 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
             np.negative(y, out=B[5, 0])
             B[5, 1] = x
             wz = w * iz
-            H = (Bf * ((f * f) * (wz * iz)).ravel()) @ Bf.T  # sum of w J^T J
-            g = Bf @ (res * f * wz).ravel()  # sum of w J^T r
+            np.multiply(ff, wz * iz, out=s2)
+            np.multiply(Bf, s2.reshape(-1), out=BfS)
+            H = BfS @ Bf.T  # sum of w J^T J
+            np.multiply(res, f, out=s2)
+            s2 *= wz
+            g = Bf @ s2.reshape(-1)  # sum of w J^T r
             # 6x6 normal equations by Cholesky (cv2: a fraction of numpy's per-call cost at this size)
             solved, sol = cv2.solve(H + damp, g.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
             if not solved:
