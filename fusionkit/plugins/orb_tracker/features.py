@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from operator import attrgetter
 
@@ -11,7 +12,8 @@ from numpy.typing import NDArray
 
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 
-__all__ = ["Features", "OrbExtractor", "bucket_keypoints", "hamming", "to_grey"]
+__all__ = ["Features", "LatticeUndistortion", "OrbExtractor", "bucket_keypoints", "hamming", "lattice_undistortion",
+           "to_grey"]
 
 _RESPONSE, _OCTAVE, _ANGLE = attrgetter("response"), attrgetter("octave"), attrgetter("angle")
 
@@ -84,6 +86,73 @@ def bucket_keypoints(xy: NDArray[np.float64], response: NDArray[np.float32], n_k
     return np.sort(take)
 
 
+class LatticeUndistortion:
+    """:meth:`CameraModel.undistort_px` of every position an ORB keypoint can take, computed once.
+
+    cv2's ORB puts a keypoint of pyramid level ``L`` at ``float32(i) * s_L`` (``i`` an integer pixel of
+    that level, ``s_L = float32(scale_factor ** L)`` with the factor as a float32), so the raw positions
+    form one lattice per level.  The ideal pixels of all lattice points are computed by the camera model
+    at once (about 1.1 M points, 18 MB, half a second for a 752 x 480 image with 8 levels) and looked up
+    afterwards.  A lookup is used only where the keypoint's position equals its lattice point exactly, and
+    the camera model undistorts each point on its own, so the result is bit for bit the camera model's;
+    any other position is undistorted by the camera model there and then.
+    """
+
+    def __init__(self, camera: CameraModel, width: int, height: int, scale_factor: float, n_levels: int) -> None:
+        f = float(np.float32(scale_factor))
+        self.scale = np.array([np.float32(f**level) for level in range(n_levels)], dtype=np.float32)
+        self.camera = camera
+        self.nx = np.zeros(n_levels, dtype=np.int64)
+        self.ny = np.zeros(n_levels, dtype=np.int64)
+        self.base = np.zeros(n_levels, dtype=np.int64)
+        raw = []
+        start = 0
+        for level, s in enumerate(self.scale.tolist()):
+            nx, ny = int(np.ceil(width / s)) + 2, int(np.ceil(height / s)) + 2
+            i = np.arange(nx, dtype=np.float32) * self.scale[level]
+            j = np.arange(ny, dtype=np.float32) * self.scale[level]
+            xx, yy = np.meshgrid(i.astype(np.float64), j.astype(np.float64))
+            raw.append(np.stack([xx.ravel(), yy.ravel()], axis=1))
+            self.nx[level], self.ny[level], self.base[level] = nx, ny, start
+            start += nx * ny
+        self.ideal = camera.undistort_px(np.concatenate(raw))
+
+    def undistort(self, px: NDArray[np.float64], octave: NDArray[np.int32]) -> NDArray[np.float64]:
+        """Ideal pixels of keypoints at raw pixels ``px`` (N, 2) found on pyramid levels ``octave`` (N,)."""
+        level = np.minimum(octave, len(self.scale) - 1)
+        s = self.scale[level]
+        i = np.rint(px[:, 0] / s).astype(np.int64)
+        j = np.rint(px[:, 1] / s).astype(np.int64)
+        nx, ny = self.nx[level], self.ny[level]
+        on = ((level == octave) & (i >= 0) & (i < nx) & (j >= 0) & (j < ny)
+              & (i.astype(np.float32) * s == px[:, 0]) & (j.astype(np.float32) * s == px[:, 1]))
+        out = np.take(self.ideal, np.where(on, self.base[level] + j * nx + i, 0), axis=0)
+        if not on.all():
+            off = np.flatnonzero(~on)
+            out[off] = self.camera.undistort_px(px[off])
+        return out
+
+
+_LATTICES: dict[tuple[object, ...], LatticeUndistortion] = {}
+_LATTICES_LOCK = threading.Lock()
+
+
+def lattice_undistortion(camera: CameraModel, width: int, height: int, scale_factor: float,
+                         n_levels: int) -> LatticeUndistortion:
+    """The :class:`LatticeUndistortion` of a camera, image size and pyramid, made once per process (the
+    last two kept)."""
+    key = (camera.model, camera.K.tobytes(), camera.distortion.tobytes(), width, height, float(scale_factor),
+           n_levels)
+    with _LATTICES_LOCK:
+        lattice = _LATTICES.get(key)
+        if lattice is None:
+            lattice = LatticeUndistortion(camera, width, height, scale_factor, n_levels)
+            while len(_LATTICES) >= 2:
+                _LATTICES.pop(next(iter(_LATTICES)))
+            _LATTICES[key] = lattice
+        return lattice
+
+
 class OrbExtractor:
     """ORB corners over an image pyramid (cv2), spread by grid bucketing, with descriptors."""
 
@@ -105,6 +174,9 @@ class OrbExtractor:
         self.level_sigma2: NDArray[np.float64] = np.asarray(scale_factor ** (2.0 * np.arange(n_levels)),
                                                             dtype=np.float64)
 
+    def _undistort(self, camera: CameraModel, width: int, height: int) -> LatticeUndistortion:
+        return lattice_undistortion(camera, width, height, self.scale_factor, self.n_levels)
+
     def extract(self, grey: NDArray[np.uint8], camera: CameraModel | None = None) -> Features:
         """Detect, bucket, describe and undistort the keypoints of a grey image."""
         # one pass over the pyramid (detect + describe), a little oversampled; the grid then keeps the
@@ -125,5 +197,10 @@ class OrbExtractor:
         octave = np.fromiter(map(_OCTAVE, kps), dtype=np.int32, count=n)[keep] & 0xFF
         resp = resp[keep]
         angle = np.fromiter(map(_ANGLE, kps), dtype=np.float32, count=n)[keep]
-        un = camera.undistort_px(px) if camera is not None else px.copy()
+        if camera is None:
+            un = px.copy()
+        elif not camera.has_distortion:
+            un = camera.undistort_px(px)
+        else:
+            un = self._undistort(camera, w, h).undistort(px, octave)
         return Features(px, un, octave, resp, np.ascontiguousarray(desc, dtype=np.uint8), angle)

@@ -135,3 +135,28 @@ def test_bucketing_keeps_the_strongest_of_each_cell_then_the_strongest_left() ->
     fill = rest[np.argsort(-resp[rest], kind="stable")[: 1000 - len(first)]]
     assert len(first) < 1000
     assert keep.tolist() == sorted(first + fill.tolist())
+
+
+def test_lattice_undistortion_is_the_camera_models_bit_for_bit() -> None:
+    """ORB keypoints lie on one lattice per pyramid level; the table gives exactly the camera model's ideal
+    pixels there, and positions off the lattice (or of a level beyond the table) go to the model."""
+    import cv2
+
+    from fusionkit.plugins.orb_tracker.camera import CameraModel
+    from fusionkit.plugins.orb_tracker.features import OrbExtractor, lattice_undistortion
+
+    K = np.array([[300.0, 0.0, 161.3], [0.0, 298.0, 119.7], [0.0, 0.0, 1.0]])
+    cam = CameraModel(K, "pinhole", np.array([-0.28, 0.074, 1.9e-4, 1.8e-5]))
+    rng = np.random.default_rng(5)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (240, 320), dtype=np.uint8), (0, 0), 1.5)
+    feats = OrbExtractor(500).extract(img, cam)
+    assert len(feats) > 300 and len(set(feats.octave.tolist())) >= 6  # (a small image: few on the top level)
+    assert np.array_equal(feats.un, cam.undistort_px(feats.px))
+    lattice = lattice_undistortion(cam, 320, 240, 1.2, 8)
+    s = lattice.scale[feats.octave]
+    assert np.array_equal(np.rint(feats.px / s[:, None]).astype(np.float32) * s[:, None], feats.px)  # on it
+    px = feats.px.copy()
+    px[::3] += 0.25  # off the lattice
+    octave = feats.octave.copy()
+    octave[1::7] = 9  # a level the table does not have
+    assert np.array_equal(lattice.undistort(px, octave), cam.undistort_px(px))
