@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from fusionkit.plugins.orb_tracker.features import Features, hamming
+from fusionkit.plugins.orb_tracker.features import Features
 
 __all__ = [
     "TH_HIGH",
@@ -290,9 +290,17 @@ def match_pairs(desc_q: NDArray[np.uint8], desc_t: NDArray[np.uint8], qi: IntArr
     empty = np.zeros(0, dtype=np.intp)
     if len(qi) == 0:
         return empty, empty
-    d = hamming(desc_q[qi], desc_t[ti])
-    order = np.lexsort((ti, d, qi))
-    qs, ts, ds = qi[order], ti[order], d[order]
+    x = np.bitwise_xor(np.take(np.ascontiguousarray(desc_q).view(np.uint64), qi, axis=0),
+                       np.take(np.ascontiguousarray(desc_t).view(np.uint64), ti, axis=0))
+    c = np.bitwise_count(x)
+    d = c[:, 0].astype(np.int64) + c[:, 1] + c[:, 2] + c[:, 3]
+    # by query, distance, train index (lexsort((ti, d, qi))'s order): one sort of the three packed in an int64
+    nt = int(ti.max()) + 1
+    key = (qi.astype(np.int64) * 257 + d) * nt + ti
+    key.sort()
+    qs = key // (257 * nt)
+    ds = key // nt - qs * 257
+    ts = key - (key // nt) * nt
     first = np.ones(len(qs), dtype=bool)
     first[1:] = qs[1:] != qs[:-1]
     starts = np.flatnonzero(first)

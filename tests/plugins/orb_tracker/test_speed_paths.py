@@ -160,3 +160,34 @@ def test_lattice_undistortion_is_the_camera_models_bit_for_bit() -> None:
     octave = feats.octave.copy()
     octave[1::7] = 9  # a level the table does not have
     assert np.array_equal(lattice.undistort(px, octave), cam.undistort_px(px))
+
+
+def test_match_pairs_equals_a_per_query_reference() -> None:
+    """The packed-key sort of match_pairs against a plain loop: per query, the pair of least distance (the
+    lower train index on ties) if it passes the ceiling and the ratio to the next; then one per train."""
+    from fusionkit.plugins.orb_tracker.matching import match_pairs
+
+    rng = np.random.default_rng(7)
+    palette = rng.integers(0, 256, (40, 32), dtype=np.uint8)  # few descriptors: many equal distances
+    dq, dt = palette[rng.integers(0, 40, 300)], palette[rng.integers(0, 40, 400)]
+    dt[::2, 5] ^= 3
+    qi = rng.integers(0, 300, 6000).astype(np.intp)
+    ti = rng.integers(0, 400, 6000).astype(np.intp)
+    pairs = np.unique(np.stack([qi, ti], axis=1), axis=0)
+    perm = rng.permutation(len(pairs))  # in any order
+    qi, ti = pairs[perm, 0], pairs[perm, 1]
+    for ratio, max_dist in ((0.9, 50), (0.75, 100), (2.0, 256)):  # (2: ties for the best pass)
+        q, t = match_pairs(dq, dt, qi, ti, ratio=ratio, max_dist=max_dist)
+        rq, rt, rd = [], [], []
+        for i in np.unique(qi).tolist():
+            cand = np.sort(ti[qi == i])
+            d = hamming(np.broadcast_to(dq[i], (len(cand), 32)), dt[cand])
+            o = np.lexsort((cand, d))
+            second = d[o[1]] if len(cand) > 1 else 10_000
+            if d[o[0]] <= max_dist and d[o[0]] < ratio * second:
+                rq.append(i)
+                rt.append(int(cand[o[0]]))
+                rd.append(int(d[o[0]]))
+        want_q, want_t, _ = unique_best(np.array(rq, np.intp), np.array(rt, np.intp), np.array(rd, np.int64))
+        assert len(want_q) > 20
+        assert q.tolist() == want_q.tolist() and t.tolist() == want_t.tolist()
