@@ -488,11 +488,12 @@ class Tracker:
         if (fast is not None and self._turn_rate > fast and self.frames_since_kf < self.cfg.fast_turn_keyframe_frames
                 and self.n_inliers >= 2 * self.cfg.min_tracked):
             return False  # in a fast turn: wider baselines between keyframes, unless tracking runs thin
-        ref_tracked = self.map.tracked_points(self.ref_kf, 2)
         live = self.mapper.threaded and self.cfg.mapping == "thread"  # decisions on the back end's progress
         idle = self.mapper.idle() or not live or self.cfg.mapping_max_lag_keyframes == 0
         c1 = self.frames_since_kf >= self.cfg.keyframe_max_frames or idle
-        c2 = self.n_inliers < self.cfg.keyframe_ratio * ref_tracked and self.n_inliers > 15
+        # (the reference keyframe's tracked points are counted only where c2 can decide: a loop over its points)
+        c2 = c1 and self.n_inliers > 15 and self.n_inliers < self.cfg.keyframe_ratio * self.map.tracked_points(
+            self.ref_kf, 2)
         weak = self.n_inliers < 2 * self.cfg.min_tracked
         lag_ok = self.mapper.pending() <= max(self.cfg.mapping_max_lag_keyframes, 1) - 1 or not live
         return bool((c1 and c2) or weak) and (lag_ok or self.cfg.mapping_max_lag_keyframes == 0)
