@@ -8,8 +8,10 @@ prints, walk by walk, whether the states and counters are equal and the largest 
 differences of two such files.
 
 Walks: the simulated room, 'circle_in' 80 frames (``bench_orb.py``'s) and 'square_cw' 90 frames
-(``tests/plugins/orb_tracker/test_sim_room.py``'s), both from 3 s in, 1000 features; and KITTI 06 frames
-0-50 (``../shared/data/kitti06_mono_51frames``, 1500 features) when present.
+(``tests/plugins/orb_tracker/test_sim_room.py``'s), both from 3 s in, 1000 features, each with inline and
+with 'pipelined' mapping (the mapping thread whose results reach the map at fixed points: deterministic
+too); and KITTI 06 frames 0-50 (``../shared/data/kitti06_mono_51frames``, 1500 features, inline) when
+present.  (Plain 'thread' mapping is not repeatable run to run, so it is not compared.)
 
 To compare with an older commit, run this script (from this tree) with ``PYTHONPATH`` at an archive of
 that commit's ``fusionkit`` folder, then with this tree::
@@ -64,7 +66,8 @@ def _walks(cache: str) -> list[tuple[str, list[Any], list[int], dict[str, Any], 
 
 
 def run(cache: str) -> dict[str, np.ndarray]:
-    """Each walk tracked once; arrays named ``<walk>/<what>``."""
+    """Each walk tracked with inline mapping, and the room walks also with 'pipelined' mapping (the
+    deterministic mapping thread) where the version has it; arrays named ``<walk>/<what>``."""
     import cv2
 
     from fusionkit.plugins.orb_tracker.camera import CameraModel
@@ -74,8 +77,19 @@ def run(cache: str) -> dict[str, np.ndarray]:
 
     cv2.setNumThreads(1)
     out: dict[str, np.ndarray] = {}
+    from pydantic import ValidationError
+
+    runs = []
     for name, images, t_ns, camera, n_features in _walks(cache):
-        cfg = OrbTrackerConfig.model_validate({"camera": camera, "n_features": n_features, "mapping": "inline"})
+        runs.append((name, images, t_ns, camera, n_features, "inline"))
+        if not name.startswith("kitti"):
+            runs.append((f"{name}_pipelined", images, t_ns, camera, n_features, "pipelined"))
+    for name, images, t_ns, camera, n_features, mode in runs:
+        try:
+            cfg = OrbTrackerConfig.model_validate({"camera": camera, "n_features": n_features, "mapping": mode})
+        except ValidationError:
+            print(f"{name}: mapping {mode!r} not in this version, skipped")
+            continue
         cam = CameraModel.from_config(cfg.camera)
         assert cam is not None
         tracker = Tracker(cfg, cam)
