@@ -39,6 +39,10 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 
+#: Counters of how often tracking found the mapping thread behind: they follow the machine's load, not the
+#: results, so they are printed but not compared.
+TIMING_COUNTERS = frozenset({"waited_for_new_points", "new_points_wait_timeouts", "waited_for_mapping"})
+
 
 def _walks(cache: str) -> list[tuple[str, list[Any], list[int], dict[str, Any], int]]:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -104,7 +108,10 @@ def run(cache: str) -> dict[str, np.ndarray]:
         valid = np.flatnonzero(smap.valid[: smap.n])
         out[f"{name}/states"] = np.array(states)
         out[f"{name}/T_c_w"] = np.stack(poses)
-        out[f"{name}/counters"] = np.array(sorted(f"{k}={v}" for k, v in tracker.counters.items()))
+        out[f"{name}/counters"] = np.array(sorted(f"{k}={v}" for k, v in tracker.counters.items()
+                                                  if k not in TIMING_COUNTERS))
+        out[f"{name}/timing_counters"] = np.array(sorted(f"{k}={v}" for k, v in tracker.counters.items()
+                                                         if k in TIMING_COUNTERS))
         out[f"{name}/kf_ids"] = np.array([kf.id for kf in kfs], dtype=np.int64)
         out[f"{name}/kf_bad"] = np.array([kf.bad for kf in kfs])
         out[f"{name}/kf_T_c_w"] = np.stack([kf.T_c_w for kf in kfs])
@@ -140,9 +147,13 @@ def compare(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
             diff = np.flatnonzero((get(a, "states") != get(b, "states"))
                                   | (np.abs(get(a, "T_c_w") - get(b, "T_c_w")).max(axis=(1, 2)) > 1e-9))
             first = f"; first different frame {int(diff[0]) if len(diff) else '-'}"
+        timing = ""
+        if f"{name}/timing_counters" in a and f"{name}/timing_counters" in b:
+            ta, tb = (" ".join(get(x, "timing_counters").tolist()) or "-" for x in (a, b))
+            timing = f"; (timing counters, not compared: {ta} / {tb})"
         print(f"{name}: {'IDENTICAL' if same else 'DIFFERENT'}; equal: "
               + ", ".join(f"{k} {'yes' if v else 'NO'}" for k, v in discrete.items())
-              + f"; max |dT_c_w| {dT:.1e}, keyframes {dK:.1e}, points {dP:.1e}{first}")
+              + f"; max |dT_c_w| {dT:.1e}, keyframes {dK:.1e}, points {dP:.1e}{first}{timing}")
     return same_all
 
 
