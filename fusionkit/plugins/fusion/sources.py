@@ -109,7 +109,6 @@ class Sources:
         self._aligned_at: dict[str, int] = {}  #: t_ns of each map's latest alignment
         #: maps merged into an older one: frame_id -> (older frame_id, Sim3 raw older <- raw merged)
         self.merged: dict[str, tuple[str, Sim3]] = {}
-        self._merged_ties: dict[str, MapTie] = {}  #: their ties at the end, for the session
 
     def imu(self, t_ns: int, gyro_rad_s: F, accel_m_s2: F) -> None:
         """A raw IMU sample, for the visual-inertial alignments under way."""
@@ -229,6 +228,7 @@ class Sources:
                                 "longest ago is reused (first: %r for %r)", self.c.max_visual_maps, old,
                                 rec.frame_id)
                 block = self.vmaps.pop(old).block
+                self.merged = {f: v for f, v in self.merged.items() if v[0] != old}  # no tie to go through
             origin = np.zeros(3) if known is not None else z[0].copy()
             vm = self.vmaps[rec.frame_id] = VisualMap(block, origin, deque(), scale_block_of(block,
                                                                                              self.c.per_map_scale),

@@ -44,7 +44,7 @@ def _run(out: Path, name: str, inp: str, tracker: dict[str, Any], fusion: dict[s
             doc["nodes"]["fusion"]["params"][k] = v
     out.mkdir(parents=True, exist_ok=True)
     cfg = out / f"{name}.yaml"
-    cfg.write_text(yaml.safe_dump(doc))
+    cfg.write_text(yaml.safe_dump(doc, sort_keys=False))
     t0 = time.process_time()
     rc = main(["run", str(cfg), "--input", inp, "--output", str(out / name), "-q"])
     nodes = json.loads((out / name / "run.json").read_text())["nodes"]

@@ -37,7 +37,7 @@ def _config(tmp: Path, name: str, tracker: dict[str, Any], fusion: dict[str, Any
         else:
             doc["nodes"]["fusion"]["params"][k] = v
     path = tmp / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(doc))
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
 
