@@ -59,7 +59,8 @@ def test_map_saved_then_loaded_to_localize_in_a_later_run(tmp_path: Path) -> Non
     common, a, b = np.intersect1d(t1, t2, return_indices=True)
     d = np.linalg.norm(p1[a] - p2[b], axis=1)
     last = common > common[-1] - 1_000_000_000
-    # measured 0.24 m over the last second (run 1's own ATE 0.062 m); 1.56 m without the session
+    # measured 0.19 m over the last second (run 1's own ATE 0.057 m); 1.51 m without the session
+    # (tests/plugins/fusion/maps_experiment.py roundtrip runs/maps/rt4 4 1.0)
     assert float(np.median(d[last])) < 0.5, float(np.median(d[last]))
     gaps = np.diff(t2) * 1e-9
     assert gaps.max() <= 0.1, gaps.max()
