@@ -107,6 +107,16 @@ class OrbTrackerConfig(StrictModel):
         None, gt=0, le=30, description="With `fast_turn_rad_s`: a keyframe taken in a fast turn may still be "
                                        "the partner that triangulates a point with a new keyframe when the rays "
                                        "meet at this angle or more, degrees; None = never")
+    turn_speed_rad_s: float | None = Field(
+        None, gt=0, description="Carry the map scale through turns faster than this by the walking speed "
+                                "(orb_tracker/turn_scale.py): after such a turn, what it created is scaled so "
+                                "that the speed matches the speed before it, rad/s; None = off")
+    turn_speed_settle_frames: int = Field(
+        4, ge=2, le=40, description="With `turn_speed_rad_s`: straight frames after the turn over which its "
+                                    "speed is measured (frames)")
+    turn_speed_tolerance: float = Field(
+        1.15, gt=1, le=10, description="With `turn_speed_rad_s`: speed ratio (after / before, or its inverse) "
+                                       "above which the turn is rescaled (ratio)")
     keyframe_culling: bool = Field(False, description="Take out keyframes whose map points are at least "
                                                       "`keyframe_culling_ratio` seen by 3 other keyframes at a "
                                                       "similar scale (ORB-SLAM's rule).  Off by default: with it "

@@ -37,6 +37,7 @@ from fusionkit.plugins.orb_tracker.matching import (
 )
 from fusionkit.plugins.orb_tracker.optimize import optimize_pose, orthonormalize, project_points
 from fusionkit.plugins.orb_tracker.slam_map import Keyframe, SlamMap
+from fusionkit.plugins.orb_tracker.turn_scale import TurnCorrection, TurnScaleKeeper, rescale_turn
 from fusionkit.plugins.orb_tracker.vocabulary import KeyframeDatabase, Vocabulary, default_vocabulary
 
 __all__ = ["Frame", "Tracker"]
@@ -130,6 +131,9 @@ class Tracker:
         self.scale_samples: list[float] = []
         self.init_t_ns: tuple[int, int] | None = None  # times of the two keyframes the map started from
         self._awaiting_points: int | None = None  # keyframe id whose new map points tracking waits for
+        self.turn_scale = (None if self.cfg.turn_speed_rad_s is None else TurnScaleKeeper(
+            self.cfg.turn_speed_rad_s, settle_frames=self.cfg.turn_speed_settle_frames,
+            tolerance=self.cfg.turn_speed_tolerance))
 
     def use_map(self, smap: SlamMap) -> None:
         """Track against a stored map (``map_io.load_map``): the state is 'lost' until a relocalization."""
@@ -200,8 +204,12 @@ class Tracker:
                 frame.T_rel = frame.T_c_w @ inv_se3(self.ref_kf.T_c_w)
             if self.mapper.threaded is False:
                 self.mapper.process_pending()
+            if self.turn_scale is not None:
+                self._keep_turn_scale(frame)
             return OK, frame.T_c_w
         self._count("lost_frames")
+        if self.turn_scale is not None:
+            self.turn_scale.reset()
         self.state = LOST
         self.lost_frames += 1
         if (self.lost_frames >= self.cfg.reset_after_lost_frames and self.cfg.mode != "localization"
@@ -297,6 +305,44 @@ class Tracker:
             self.T_c_w_last_good[:3, 3] *= s
             self.scale_samples = [x * s for x in self.scale_samples]
         self._count("map_rescales")
+
+    def _keep_turn_scale(self, frame: Frame) -> None:
+        """After a fast turn, scale what the turn created back to the walking speed before it
+        (``turn_scale.py``).  A loop correction moves the map under the frames: the speeds measured
+        across it mean nothing, so the keeper starts again."""
+        assert self.turn_scale is not None
+        n_loops = len(self.loop_closer.loops) if self.loop_closer is not None else 0
+        if n_loops != getattr(self, "_turn_scale_loops", 0):
+            self._turn_scale_loops = n_loops
+            self.turn_scale.reset()
+        corr = self.turn_scale.step(frame.t_ns, inv_se3(frame.T_c_w)[:3, 3], getattr(self, "_turn_rate", 0.0),
+                                    self.map._next_kf, self.map.n)
+        if corr is None:
+            return
+        pids = frame.point_ids[frame.point_ids >= 0]
+        if len(pids) and float(np.mean(pids < corr.first_point)) > 0.5:
+            # the frame is held mostly by points older than the turn (a map seen before): they set the scale
+            self._count("turn_rescales_skipped_old_map")
+            return
+        self._rescale_turn(corr)
+
+    def _rescale_turn(self, corr: TurnCorrection) -> None:
+        """Apply ``corr`` to the map (``turn_scale.rescale_turn``) and to the tracking state."""
+        with self.map.lock:
+            n_kf, n_pt, cut = rescale_turn(self.map, corr, [*self.map.keyframes.values(), *self.mapper.queued()],
+                                           [] if self.last is None else [self.last.point_ids])
+            if self.last is not None:
+                self.last.T_c_w = corr.moved(self.last.T_c_w)
+                if self.last.ref_kf is not None:
+                    self.last.T_rel = self.last.T_c_w @ inv_se3(self.last.ref_kf.T_c_w)
+                self.T_c_w_last_good = self.last.T_c_w
+            if self.velocity is not None:
+                self.velocity = self.velocity.copy()
+                self.velocity[:3, 3] *= corr.s
+        self._count("turn_rescales")
+        self._count("turn_rescale_cut_obs", cut)
+        log.info("fast turn: scaled %d keyframes and %d points by %.3f (walking speed before the turn), "
+                 "%d older observations cut", n_kf, n_pt, corr.s, cut)
 
     # ---- tracking with a map
     def _predict(self, prior_T_cur_last: Arr | None) -> Arr:
