@@ -67,7 +67,7 @@ def _scale(poses: list[Any], truth: dict[int, Any], a: int, b: int) -> float:
 
 
 def test_square_walk_fourth_corner_keeps_its_scale(run_orb: Any) -> None:
-    """Without ``turn_speed_rad_s`` the same run ends the corner at 0.27 of its scale before it and
+    """Without ``turn_speed_rad_s`` the same run ends the corner at 0.25 of its scale before it and
     this test fails (measured)."""
     rec = simulate("room", "square_cw", seconds=21.0, seed=0, still_s=3.0, **{"lidar.enabled": False})
     idx = list(range(340, 396))  # straight, then the corner at frames 361-370 (up to 3.5 rad/s), straight
