@@ -32,6 +32,15 @@ class Features:
     def __len__(self) -> int:
         return len(self.px)
 
+    def extent(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """((min x, min y), (max x, max y)) of the ideal pixels ``un``, computed once."""
+        ext = getattr(self, "_extent", None)
+        if ext is None:
+            x, y = self.un[:, 0], self.un[:, 1]
+            ext = ((float(x.min()), float(y.min())), (float(x.max()), float(y.max())))
+            self._extent = ext
+        return ext
+
     @classmethod
     def empty(cls) -> Features:
         return cls(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, np.int32), np.zeros(0, np.float32),

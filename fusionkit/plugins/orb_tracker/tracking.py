@@ -490,8 +490,9 @@ class Tracker:
                 ref_dist = self.map.ref_dist[cand].copy()
                 ref_oct = self.map.ref_octave[cand].copy()
             uv, z = project_points(frame.T_c_w, X, self.camera.K)
-            lo, hi = frame.feats.un.min(0) - 5, frame.feats.un.max(0) + 5  # the image's extent
-            inside = (z > 0) & np.all(uv >= lo, axis=1) & np.all(uv <= hi, axis=1)
+            (x_lo, y_lo), (x_hi, y_hi) = frame.feats.extent()  # the image's extent
+            u, v = uv[:, 0], uv[:, 1]
+            inside = (z > 0) & (u >= x_lo - 5) & (v >= y_lo - 5) & (u <= x_hi + 5) & (v <= y_hi + 5)
             centre = inv_se3(frame.T_c_w)[:3, 3]
             dist = np.linalg.norm(X - centre, axis=1)
             pred_f = ref_oct + np.log(ref_dist / np.maximum(dist, 1e-9)) / np.log(self.cfg.scale_factor)
