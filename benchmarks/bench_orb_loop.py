@@ -80,6 +80,8 @@ def main() -> None:
     ap.add_argument("--patterns", nargs="+", default=["square_cw", "circle_in"])
     ap.add_argument("--cache", default=os.path.join(tempfile.gettempdir(), "orb_room"))
     ap.add_argument("--start", type=int, default=60)
+    ap.add_argument("--stop", type=int, default=None, help="last frame + 1 (default: the whole walk), e.g. 400: "
+                                                           "lap 1 only, for quick runs")
     ap.add_argument("--black", type=int, default=20, help="black frames in the second lap")
     ap.add_argument("--runs", nargs="+", default=["baseline", "loop", "black", "localization"])
     ap.add_argument("--culling", action="store_true", help="keyframe_culling: true in every run")
@@ -105,7 +107,7 @@ def bench_pattern(pattern: str, a: argparse.Namespace) -> None:
     P = w.T_world_cam[:, :3, 3]
     ends = _lap_ends(P[a.start:])
     ends = [e + a.start for e in ends]
-    idx = list(range(a.start, len(w)))
+    idx = list(range(a.start, len(w) if a.stop is None else min(a.stop, len(w))))
     path = float(np.linalg.norm(np.diff(P[idx], axis=0), axis=1).sum())
     print(f"\n== {pattern}: frames {idx[0]}-{idx[-1]} ({len(idx)}), path {path:.1f} m, "
           f"laps end at frames {ends} (t={[round((w.t_ns[e] - w.t_ns[0]) / 1e9, 1) for e in ends]} s)")
