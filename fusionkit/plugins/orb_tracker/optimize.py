@@ -77,11 +77,15 @@ def triangulate(T1_c_w: Arr, T2_c_w: Arr, xn1: Arr, xn2: Arr) -> Arr:
 
 
 def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rounds: int = 4,
-                  iterations: int = 10) -> tuple[Arr, NDArray[np.bool_]]:
+                  iterations: int = 10, prior_T_c_w: Arr | None = None,
+                  prior_information: Arr | None = None) -> tuple[Arr, NDArray[np.bool_]]:
     """Pose-only Gauss-Newton with a Huber kernel; outliers re-classified each round (chi2 5.991).
 
     Update on the left: ``R <- exp(phi) R``, ``t <- exp(phi) t + rho``; the Jacobian of the residual
     ``r = pi(X_c) - uv`` is ``J_pi(X_c) @ [I | -hat(X_c)]``.
+    ``prior_T_c_w`` with ``prior_information`` (6x6, ``[rho | phi]`` in the camera frame) adds a
+    weighted pose prior (e.g. the IMU's prediction): the residual ``e = [t - R R_p^T t_p ; log(R R_p^T)]``
+    of ``T T_p^-1``, Jacobian ``[[I, -hat(e_rho)], [0, I]]``, with a Huber kernel at chi2 12.59 (6 dof).
     Returns the optimized pose and the inlier mask.
     """
     T = np.array(T_c_w, dtype=np.float64, copy=True)
@@ -145,6 +149,10 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
             np.multiply(res, f, out=s2)
             s2 *= wz
             g = Bf @ s2.reshape(-1)  # sum of w J^T r
+            if prior_T_c_w is not None and prior_information is not None:
+                Hp, gp = _pose_prior_terms(T, prior_T_c_w, prior_information)
+                H = H + Hp
+                g = g + gp
             # 6x6 normal equations by Cholesky (cv2: a fraction of numpy's per-call cost at this size)
             solved, sol = cv2.solve(H + damp, g.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
             if not solved:
@@ -168,6 +176,23 @@ def optimize_pose(T_c_w: Arr, X_w: Arr, uv: Arr, inv_sigma2: Arr, K: Arr, *, rou
     return orthonormalize(T), inlier
 
 
+#: chi-square at 95 % for 6 degrees of freedom: the Huber threshold of a whitened pose prior
+CHI2_6DOF = 12.592
+
+
+def _pose_prior_terms(T: Arr, T_p: Arr, info: Arr) -> tuple[Arr, Arr]:
+    """Normal-equation terms ``(J^T W J, J^T W e)`` of a pose prior on ``T`` (see :func:`optimize_pose`)."""
+    E_R = T[:3, :3] @ T_p[:3, :3].T
+    e_rho = T[:3, 3] - E_R @ T_p[:3, 3]
+    e = np.concatenate([e_rho, cv2.Rodrigues(E_R)[0].ravel()])
+    J = np.eye(6)
+    J[0, 4], J[0, 5], J[1, 3], J[1, 5], J[2, 3], J[2, 4] = e_rho[2], -e_rho[1], -e_rho[2], e_rho[0], e_rho[1], -e_rho[0]
+    chi2 = float(e @ info @ e)
+    w = min(1.0, float(np.sqrt(CHI2_6DOF / chi2))) if chi2 > 0 else 1.0
+    JW = J.T @ info * w
+    return JW @ J, JW @ e
+
+
 @dataclass
 class BAProblem:
     """A local bundle adjustment: keyframe poses, points and the observations linking them.
@@ -183,6 +208,9 @@ class BAProblem:
     obs_pt: NDArray[np.intp]
     uv: Arr  # (M, 2)
     inv_sigma: Arr  # (M,)
+    #: relative-pose priors ``(i, j, T_p, information)``: ``T_i T_j^-1`` should be ``T_p`` (e.g. the IMU's
+    #: motion between two keyframes), information 6x6 over ``[rho | phi]``; :func:`solve_local_ba` only
+    rel_priors: tuple[tuple[int, int, Arr, Arr], ...] = ()
 
 
 def solve_local_ba_scipy(prob: BAProblem, K: Arr, *, max_nfev: int = 15, sparse: bool = True,
@@ -255,6 +283,40 @@ def solve_local_ba_scipy(prob: BAProblem, K: Arr, *, max_nfev: int = 15, sparse:
     r = residuals(res.x).reshape(-1, 2)
     ok = (r * r).sum(1) < CHI2_2DOF
     return poses, pts, ok
+
+
+def _rel_prior_terms(poses: Arr, priors: tuple[tuple[int, int, Arr, Arr], ...]) -> tuple[
+        float, list[tuple[int, int, Arr, Arr, Arr, Arr]]]:
+    """Huber cost of the relative-pose priors at ``poses`` and, per prior, ``(i, j, J_i, J_j, w W e)``
+    pieces: the residual is the pose prior's of ``E = T_i T_j^-1`` against ``T_p`` (:func:`optimize_pose`);
+    a left update of ``T_j`` moves ``E`` by ``-Ad_E`` of it."""
+    cost = 0.0
+    out = []
+    delta = float(np.sqrt(CHI2_6DOF))
+    for i, j, T_p, info in priors:
+        E = poses[i] @ _inv(poses[j])
+        E_R = E[:3, :3] @ T_p[:3, :3].T
+        e_rho = E[:3, 3] - E_R @ T_p[:3, 3]
+        e = np.concatenate([e_rho, cv2.Rodrigues(E_R)[0].ravel()])
+        Ji = np.eye(6)
+        Ji[0, 4], Ji[0, 5], Ji[1, 3] = e_rho[2], -e_rho[1], -e_rho[2]
+        Ji[1, 5], Ji[2, 3], Ji[2, 4] = e_rho[0], e_rho[1], -e_rho[0]
+        Ad = np.zeros((6, 6))
+        Ad[:3, :3] = Ad[3:, 3:] = E[:3, :3]
+        t = E[:3, 3]
+        Ad[:3, 3:] = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]]) @ E[:3, :3]
+        chi2 = float(e @ info @ e)
+        c, w = _huber(np.array([chi2]), delta)
+        cost += float(c[0])
+        out.append((i, j, Ji, -Ji @ Ad, float(w[0]) * info, e))
+    return cost, out
+
+
+def _inv(T: Arr) -> Arr:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
 
 
 def _segment_sum(index: NDArray[np.intp], values: Arr, n: int) -> Arr:
@@ -344,11 +406,14 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
         r[:, 1] = (fy * Xc[:, 1] / z + cy - uv[:, 1]) * isg
         return r, Xc
 
-    def total_cost(r: Arr) -> float:
-        return float(_huber((r * r).sum(1), delta)[0].sum())
+    rel = tuple(p for p in prob.rel_priors if slot[p[0]] >= 0 or slot[p[1]] >= 0)
+
+    def total_cost(r: Arr, P: Arr) -> float:
+        c = float(_huber((r * r).sum(1), delta)[0].sum())
+        return c + _rel_prior_terms(P, rel)[0] if rel else c
 
     r, Xc = residuals(poses, pts)
-    cost = total_cost(r)
+    cost = total_cost(r, poses)
     lam = 1e-3
     for _ in range(max_iterations):
         if callable(should_stop) and should_stop():
@@ -371,6 +436,7 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
         wJpT = (Jp * w[:, None, None]).transpose(0, 2, 1)
         V = np.asarray(sum_by_point @ (wJpT @ Jp).reshape(m, 9)).reshape(n_pt, 3, 3)
         gp = np.asarray(sum_by_point @ (wJpT @ r[:, :, None])[:, :, 0])
+        off: list[tuple[int, int, Arr]] = []  # relative priors' off-diagonal blocks of the reduced system
         if nf:
             xc, yc, zc, ac, cc, dc_, ec = x[:mc], y[:mc], z[:mc], a[:mc], c[:mc], d[:mc], e[:mc]
             Jc = np.zeros((mc, 2, 6))
@@ -386,6 +452,16 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                 wA = wJc[lo:hi].reshape(-1, 6)
                 U[s_i] = wA.T @ Jc[lo:hi].reshape(-1, 6)
                 gc[s_i] = wA.T @ r[lo:hi].reshape(-1)
+            for i, j, Ji, Jj, Wp, ep in (_rel_prior_terms(poses, rel)[1] if rel else []):
+                si, sj = int(slot[i]), int(slot[j])
+                if si >= 0:
+                    U[si] += Ji.T @ Wp @ Ji
+                    gc[si] += Ji.T @ Wp @ ep
+                if sj >= 0:
+                    U[sj] += Jj.T @ Wp @ Jj
+                    gc[sj] += Jj.T @ Wp @ ep
+                if si >= 0 and sj >= 0:
+                    off.append((si, sj, Ji.T @ Wp @ Jj))
             W_obs = wJc.transpose(0, 2, 1) @ Jp[:mc]  # (mc, 6, 3)
             Wm: Any = as_matrix(W_obs)
         while True:
@@ -397,6 +473,9 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                 S = -(WVW if dense else WVW.toarray())
                 S4 = S.reshape(nf, 6, nf, 6)
                 S4[blk, :, blk, :] += U + (lam * np.einsum("nii->ni", U) + 1e-9)[:, :, None] * np.eye(6)
+                for si, sj, B_ij in off:
+                    S4[si, :, sj, :] += B_ij
+                    S4[sj, :, si, :] += B_ij.T
                 b = -gc.ravel() + Ym @ gp.ravel()
                 try:
                     dcam = np.linalg.solve(S, b).reshape(nf, 6)
@@ -414,7 +493,7 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                 new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + dcam[s_i, :3]
             new_pts = pts + dp
             r_new, Xc_new = residuals(new_poses, new_pts)
-            c_new = total_cost(r_new)
+            c_new = total_cost(r_new, new_poses)
             if np.isfinite(c_new) and c_new < cost:
                 converged = (cost - c_new) < 1e-6 * cost
                 poses, pts, r, Xc, cost = new_poses, new_pts, r_new, Xc_new, c_new
