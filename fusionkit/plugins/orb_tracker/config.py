@@ -170,6 +170,20 @@ class OrbTrackerConfig(StrictModel):
                                                   "fusion graph's camera pose in this map, map units) as the "
                                                   "motion model's prior, before `prior` / `prior_twist`; "
                                                   "priors in another map's frame are ignored")
+    prior_rotation_std_rad: float | None = Field(
+        None, gt=0, description="Sigma of a control prior's frame-to-frame rotation, rad: with it the prior is "
+                                "also a weighted term of the pose optimization (not only the motion model's "
+                                "seed); None = seed only")
+    prior_translation_std_frac: float | None = Field(
+        None, gt=0, description="Sigma of a control prior's frame-to-frame translation, as a fraction of its "
+                                "length (map units at the sender's scale); None = no translation term")
+    prior_min_turn_rad_s: float = Field(
+        0.0, ge=0, description="The weighted prior terms apply only while the prior turns the camera faster "
+                               "than this, rad/s (monocular translation is weak in fast turns); 0 = always")
+    prior_keyframe_motion: bool = Field(
+        True, description="With `prior_rotation_std_rad`: a keyframe whose every frame since the previous "
+                          "keyframe had a weighted prior keeps the chained prior motion as a relative-pose "
+                          "term of the local bundle adjustment")
     T_body_cam: list[list[float]] | None = Field(
         None, description="4x4 extrinsic: camera optical frame in the prior's body frame (metres); "
                           "None = the prior is given in the camera frame itself")

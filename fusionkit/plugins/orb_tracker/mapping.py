@@ -121,8 +121,10 @@ def ba_setup(smap: SlamMap, level_sigma2: Arr, opt: list[Keyframe], *, fix_first
             sel = okf == s
             uv[sel] = kf.feats.un[oi[sel]]
             octv[sel] = kf.feats.octave[oi[sel]]
+        rel = tuple((s, slot_of[kf.motion_prior[0]], kf.motion_prior[1], kf.motion_prior[2])
+                    for s, kf in enumerate(kf_list) if kf.motion_prior is not None and kf.motion_prior[0] in slot_of)
         prob = BAProblem(poses, fixed, smap.pos[pids_all].copy(), okf, opt_pt, uv,
-                         1.0 / np.sqrt(level_sigma2[np.minimum(octv, len(level_sigma2) - 1)]))
+                         1.0 / np.sqrt(level_sigma2[np.minimum(octv, len(level_sigma2) - 1)]), rel)
     log.debug("BA: %d kfs (%d fixed), %d points, %d obs", len(kf_list), int(fixed.sum()), len(pids_all), len(okf))
     return BASetup(prob, kf_list, fixed, pids_all, okf, opt_pt)
 

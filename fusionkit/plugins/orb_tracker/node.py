@@ -60,6 +60,7 @@ class OrbTracker:
         self._prior_poses: deque[tuple[int, Arr]] = deque(maxlen=400)
         self._prior_twists: deque[tuple[int, Arr, Arr]] = deque(maxlen=400)
         self._control_poses: deque[tuple[int, Arr]] = deque(maxlen=400)  # T_map_cam, map units
+        self._prior_from_control = False  # the last prior came from `control` (map units)
 
     def _start_tracker(self) -> None:
         assert self.camera is not None
@@ -154,7 +155,7 @@ class OrbTracker:
             return
         prior = self._prior_motion(t_prev, record.t_ns) if t_prev is not None else None
         with self.ctx.task("track"):
-            state, T_c_w = self.tracker.track(record.t_ns, to_grey(img), prior)
+            state, T_c_w = self.tracker.track(record.t_ns, to_grey(img), prior, self._prior_from_control)
         if state != self._last_state:
             self.ctx.log.info("%s: tracking %s -> %s at t_ns=%d", self.name, self._last_state, state, record.t_ns)
             self.ctx.count(f"state_{state}")
@@ -203,13 +204,16 @@ class OrbTracker:
         return inv_se3(T_c0_c1)
 
     def _prior_motion(self, t0: int, t1: int) -> Arr | None:
+        self._prior_from_control = False
         if self.c.prior_weight == "ignore":
             return None
         if self._control_poses:  # camera poses in this map already: T_c1_c0 directly
             a = _pose_at(self._control_poses, t0, tol_ns=20_000_000)
             b = _pose_at(self._control_poses, t1, tol_ns=20_000_000)
+            b = self._extrapolated(t1, b)
             if a is not None and b is not None:
                 self.ctx.count("control_priors_used")
+                self._prior_from_control = True
                 return inv_se3(inv_se3(a) @ b)
         if self._prior_poses:
             a = _pose_at(self._prior_poses, t0)
@@ -225,6 +229,24 @@ class OrbTracker:
                 T[:3, 3] = tw[1] * dt
                 return self._cam_motion(T)
         return None
+
+    def _extrapolated(self, t1: int, b: Arr | None) -> Arr | None:
+        """The sender's pose at ``t1`` when its newest prior is older (its prior for ``t1`` may follow
+        this frame): carried on at the motion between its last two priors (a sample at 3.5 rad/s is
+        17 mrad, a tenth of a frame's turn)."""
+        cp = self._control_poses
+        t_new, T_new = cp[-1]
+        if b is None or t_new >= t1 or len(cp) < 2 or cp[-2][0] >= t_new:
+            return b
+        t_old, T_old = cp[-2]
+        if t1 - t_new > 4 * (t_new - t_old):
+            return b
+        step = inv_se3(T_old) @ T_new  # T_old_new, over t_new - t_old
+        f = (t1 - t_new) / (t_new - t_old)
+        T = np.eye(4)
+        T[:3, :3] = exp_so3(f * Rotation.from_matrix(step[:3, :3]).as_rotvec())
+        T[:3, 3] = f * step[:3, 3]
+        return T_new @ T
 
     def _load_map(self, path: str) -> None:
         from fusionkit.plugins.orb_tracker.map_io import load_map

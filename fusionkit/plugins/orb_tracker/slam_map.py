@@ -36,6 +36,9 @@ class Keyframe:
     covis: dict[int, int] = field(default_factory=dict)
     #: the camera's rotation rate when the keyframe was taken (tracking's motion model), rad/s
     turn_rate_rad_s: float = 0.0
+    #: an external (IMU) prior on this keyframe's motion from an earlier one: ``(other_id, T_p, information)``
+    #: with ``T_c_w @ other.T_c_w^-1`` expected to be ``T_p`` (map units), information 6x6 over ``[rho | phi]``
+    motion_prior: tuple[int, Arr, Arr] | None = None
 
     @property
     def centre_w(self) -> Arr:

@@ -129,11 +129,15 @@ class Tracker:
         self.T_c_w_last_good = np.eye(4)
         self.n_inliers = 0
         self.scale_samples: list[float] = []
+        self._slow_scale_samples: list[float] = []  # the same outside turns with a weighted prior
         self.init_t_ns: tuple[int, int] | None = None  # times of the two keyframes the map started from
         self._awaiting_points: int | None = None  # keyframe id whose new map points tracking waits for
         self.turn_scale = (None if self.cfg.turn_speed_rad_s is None else TurnScaleKeeper(
             self.cfg.turn_speed_rad_s, settle_frames=self.cfg.turn_speed_settle_frames,
             tolerance=self.cfg.turn_speed_tolerance))
+        # the weighted priors chained since the reference keyframe: (T_cur_refkf, rotation variance,
+        # translation sigma), None when a frame since had none (then the next keyframe gets no motion prior)
+        self._prior_chain: tuple[Arr, float, float] | None = None
 
     def use_map(self, smap: SlamMap) -> None:
         """Track against a stored map (``map_io.load_map``): the state is 'lost' until a relocalization."""
@@ -148,9 +152,12 @@ class Tracker:
             self.mapper.process_pending()
 
     # ---- entry point
-    def track(self, t_ns: int, grey: NDArray[np.uint8], prior_T_cur_last: Arr | None = None) -> tuple[str, Arr]:
+    def track(self, t_ns: int, grey: NDArray[np.uint8], prior_T_cur_last: Arr | None = None,
+              prior_map_units: bool = False) -> tuple[str, Arr]:
         """Track one grey image; returns (state, ``T_c_w``).  ``prior_T_cur_last``: the camera's
-        relative motion since the previous frame from an external source (metres)."""
+        relative motion since the previous frame from an external source (metres, or this map's units
+        when ``prior_map_units``: only such a prior can be a weighted term, ``prior_rotation_std_rad``)."""
+        self._pose_prior: tuple[Arr, Arr] | None = None
         with self.task("orb_extract"):
             feats = self.extractor.extract(grey, self.camera)
         self._count("frames")
@@ -168,7 +175,7 @@ class Tracker:
         if self.state == OK and self.last is not None:
             with self.map.lock:
                 self.last.refresh()
-            ok = self._track_ok(frame, prior_T_cur_last)
+            ok = self._track_ok(frame, prior_T_cur_last, prior_map_units)
         else:
             if self.last is not None and self.lost_frames < self.cfg.recently_lost_frames:
                 # recently lost: the motion model carried over the lost frames, searched wide
@@ -211,6 +218,7 @@ class Tracker:
         if self.turn_scale is not None:
             self.turn_scale.reset()
         self.state = LOST
+        self._prior_chain = None
         self.lost_frames += 1
         if (self.lost_frames >= self.cfg.reset_after_lost_frames and self.cfg.mode != "localization"
                 and len(self.map.keyframes) <= self.cfg.reset_max_keyframes):
@@ -304,6 +312,7 @@ class Tracker:
             self.T_c_w_last_good = self.T_c_w_last_good.copy()
             self.T_c_w_last_good[:3, 3] *= s
             self.scale_samples = [x * s for x in self.scale_samples]
+            self._slow_scale_samples = [x * s for x in self._slow_scale_samples]
         self._count("map_rescales")
 
     def _keep_turn_scale(self, frame: Frame) -> None:
@@ -360,8 +369,41 @@ class Tracker:
             self._count("prior_used")
         return orthonormalize(V @ self.last.T_c_w)
 
-    def _track_ok(self, frame: Frame, prior: Arr | None) -> bool:
+    def _weighted_prior(self, frame: Frame, prior: Arr) -> tuple[Arr, Arr] | None:
+        """The prior as a term of the pose optimization: the pose it predicts and its information
+        (``[rho | phi]``, camera frame), or None when not configured or the turn is slow."""
         assert self.last is not None
+        cfg = self.cfg
+        dt = (frame.t_ns - self.last.t_ns) * 1e-9
+        if cfg.prior_rotation_std_rad is None or dt <= 0:
+            return None
+        angle = float(np.arccos(np.clip((np.trace(prior[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+        if angle / dt < cfg.prior_min_turn_rad_s:
+            return None
+        info = np.zeros(6)
+        info[3:] = cfg.prior_rotation_std_rad ** -2
+        step = prior.copy()
+        if cfg.prior_translation_std_frac is not None and len(self._slow_scale_samples) >= 3:
+            # the translation at the map's own scale before the turn (the sender's scale may be off)
+            step[:3, 3] *= float(np.median(self._slow_scale_samples[-20:]))
+            sigma = cfg.prior_translation_std_frac * float(np.linalg.norm(step[:3, 3]))
+            info[:3] = max(sigma, 1e-6) ** -2
+        self._count("prior_weighted")
+        return orthonormalize(step @ self.last.T_c_w), np.diag(info)
+
+    def _track_ok(self, frame: Frame, prior: Arr | None, prior_map_units: bool = False) -> bool:
+        assert self.last is not None
+        if prior is not None and prior_map_units and self.cfg.prior_weight != "ignore":
+            self._pose_prior = self._weighted_prior(frame, prior)
+        ch = self._prior_chain
+        if self._pose_prior is None or ch is None or self.cfg.prior_keyframe_motion is False:
+            self._prior_chain = None
+        else:
+            assert prior is not None and self.cfg.prior_rotation_std_rad is not None
+            w_t = float(self._pose_prior[1][0, 0])
+            sig_t = w_t ** -0.5 if w_t > 0 else np.inf  # a step without a translation term: none for the chain
+            self._prior_chain = (self._pose_prior[0] @ inv_se3(self.last.T_c_w) @ ch[0],
+                                 ch[1] + self.cfg.prior_rotation_std_rad ** 2, ch[2] + sig_t)
         with self.task("track_motion_model"):
             frame.T_c_w = self._predict(prior)
             ok = self._track_last_frame(frame)
@@ -374,6 +416,8 @@ class Tracker:
             pn = float(np.linalg.norm(prior[:3, 3]))
             if pn > 1e-3:
                 self.scale_samples.append(vis / pn)
+                if self._pose_prior is None:
+                    self._slow_scale_samples.append(vis / pn)
         return ok
 
     def _pose_from_matches(self, frame: Frame, kp_idx: NDArray[np.intp], pids: NDArray[np.int64],
@@ -383,7 +427,10 @@ class Tracker:
         with self.map.lock:
             X = np.take(self.map.pos, pids, axis=0)  # np.take: a copy, several times faster than X[idx]
         isig2 = 1.0 / self.sigma2[np.minimum(frame.feats.octave[kp_idx], len(self.sigma2) - 1)]
-        T, inl = optimize_pose(frame.T_c_w, X, np.take(frame.feats.un, kp_idx, axis=0), isig2, self.camera.K)
+        pp = getattr(self, "_pose_prior", None)
+        T, inl = optimize_pose(frame.T_c_w, X, np.take(frame.feats.un, kp_idx, axis=0), isig2, self.camera.K,
+                               prior_T_c_w=None if pp is None else pp[0],
+                               prior_information=None if pp is None else pp[1])
         log.debug("pose optimization: %d matches, %d inliers", len(kp_idx), int(inl.sum()))
         if inl.sum() < min_inliers:
             return False
@@ -553,6 +600,14 @@ class Tracker:
             self._count("waited_for_mapping")
         kf = Keyframe(self.map.new_keyframe_id(), frame.t_ns, frame.T_c_w.copy(), frame.feats,
                       frame.point_ids.copy(), turn_rate_rad_s=getattr(self, "_turn_rate", 0.0))
+        ch, self._prior_chain = self._prior_chain, (np.eye(4), 0.0, 0.0)
+        if ch is not None and self.ref_kf is not None and ch[1] > 0:
+            info = np.zeros(6)
+            info[3:] = 1.0 / ch[1]
+            if np.isfinite(ch[2]):
+                info[:3] = max(ch[2], 1e-6) ** -2
+            kf.motion_prior = (self.ref_kf.id, orthonormalize(ch[0]), np.diag(info))
+            self._count("keyframe_motion_priors")
         follow = None
         if self.cfg.mapping == "pipelined":  # the frame's link to the keyframe, before the back end may move it
             if self.ref_kf is not None:
