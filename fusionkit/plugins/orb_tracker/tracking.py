@@ -69,6 +69,16 @@ class Frame:
             self.T_c_w = orthonormalize(self.T_rel @ self.ref_kf.T_c_w)
 
 
+def _rescaled_prior(prior: tuple[int, Arr, Arr], s: float) -> tuple[int, Arr, Arr]:
+    """A keyframe's motion prior in a map scaled by ``s``: translation times ``s``, its information / s^2."""
+    T = prior[1].copy()
+    T[:3, 3] *= s
+    info = prior[2].copy()
+    info[:3, :] /= s
+    info[:, :3] /= s
+    return prior[0], T, info
+
+
 def _null_task(name: str) -> contextlib.AbstractContextManager[None]:
     return contextlib.nullcontext()
 
@@ -299,6 +309,12 @@ class Tracker:
             for kf in self.map.keyframes.values():
                 kf.T_c_w = kf.T_c_w.copy()
                 kf.T_c_w[:3, 3] *= s
+                if kf.motion_prior is not None:
+                    kf.motion_prior = _rescaled_prior(kf.motion_prior, s)
+            if self._prior_chain is not None:
+                T_ch = self._prior_chain[0].copy()
+                T_ch[:3, 3] *= s
+                self._prior_chain = (T_ch, self._prior_chain[1], self._prior_chain[2] * s)
             for fr in (self.last,):
                 if fr is not None:
                     fr.T_c_w = fr.T_c_w.copy()
