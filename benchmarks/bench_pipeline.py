@@ -1,7 +1,7 @@
 """The whole helmet pipeline against real time, side by side with bare ORB extraction on the same frames.
 
     .venv/bin/python benchmarks/bench_pipeline.py [--seconds 20] [--pattern circle_in]
-        [--blas-threads 1] [--mapping config|inline|thread] [--mapping-lag K] [--opencv-threads N]
+        [--blas-threads 1] [--mapping config|inline|thread|pipelined] [--mapping-lag K] [--opencv-threads N]
         [--no-profile] [--per-thread] [--set NODE.PARAM=VALUE ...] [--prefetch N]
 
 Data: a simulated helmet walk (``fusionkit simulate --pattern P --seconds S``: a EuRoC folder, 20 Hz
@@ -123,7 +123,8 @@ def main() -> None:
     ap.add_argument("--pattern", default="circle_in", help="simulator walking pattern")
     ap.add_argument("--blas-threads", type=int, default=1, help="fusionkit run --blas-threads (0: library default)")
     ap.add_argument("--mapping", default="config", choices=["config", "inline", "thread", "pipelined"],
-                    help="the tracker's local mapping: as configured, in the tracking thread, or its own thread")
+                    help="the tracker's local mapping: as configured, in the tracking thread, its own thread, or "
+                         "its own thread with results at fixed points (pipelined: repeatable)")
     ap.add_argument("--mapping-lag", type=int, default=None,
                     help="the tracker's mapping_max_lag_keyframes (thread mode: 0 = a new keyframe waits for the "
                          "back end; default: as configured)")

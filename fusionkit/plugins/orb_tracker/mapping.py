@@ -320,6 +320,16 @@ class LocalMapper:
                 self._busy.clear()
         self._busy.clear()
 
+    def rescale_pending(self, s: float) -> None:
+        """Pipelined: scale the BA solution not yet in the map with the map (``Tracker.rescale_map``);
+        waits for the solve to end first."""
+        self.wait_idle()
+        if self._solved is not None and self._solved[2] is not None:
+            poses, pts, ok = self._solved[2]
+            poses = poses.copy()
+            poses[:, :3, 3] *= s
+            self._solved = (self._solved[0], self._solved[1], (poses, pts * s, ok))
+
     def _map_until_ba(self, kf: Keyframe) -> None:
         """Pipelined: the steps of :meth:`_process_steps` before local BA, then the BA problem read
         (``_solved`` holds it, its solution still None)."""

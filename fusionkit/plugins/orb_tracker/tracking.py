@@ -304,6 +304,8 @@ class Tracker:
         """
         if not np.isfinite(s) or s <= 0:
             raise ValueError(f"map scale factor must be positive and finite, got {s!r}")
+        if self.mapper.pipelined:
+            self.mapper.rescale_pending(s)
         with self.map.lock:
             self.map.pos[: self.map.n] *= s
             for kf in self.map.keyframes.values():

@@ -6,6 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import pytest
 
 from fusionkit.core.frames import inv_se3
 from fusionkit.eval.align import umeyama
@@ -22,7 +23,8 @@ def _tracker(kitti: Any, **params: Any) -> Tracker:
     return Tracker(cfg, cam)
 
 
-def test_metric_baseline_and_rescale(kitti: Any) -> None:
+@pytest.mark.parametrize("mapping", ["inline", "pipelined"])  # pipelined: the pending BA result is scaled too
+def test_metric_baseline_and_rescale(kitti: Any, mapping: str) -> None:
     truth = {p.t_ns: p.p_m for p in kitti.truth}
     probe = _tracker(kitti)
     for f in kitti.frames[:5]:
@@ -34,7 +36,7 @@ def test_metric_baseline_and_rescale(kitti: Any) -> None:
     t0, t1 = probe.init_t_ns
     baseline = float(np.linalg.norm(truth[t1] - truth[t0]))
 
-    tr = _tracker(kitti, init_baseline_m=baseline)
+    tr = _tracker(kitti, init_baseline_m=baseline, mapping=mapping)
     est, ref = [], []
     for k, f in enumerate(kitti.frames[:31]):
         if k == 20:
