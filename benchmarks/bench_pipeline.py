@@ -248,6 +248,8 @@ def in_process(cfg_path: Path, rec: Path, run_dir: Path, blas_threads: int,
                 except (OSError, ValueError):
                     continue
                 entry = seen.get(tid)
+                if entry is not None and entry[0].startswith("native") and tid in names:
+                    entry[0] = names[tid]  # a Python thread first seen before it was registered
                 if entry is None:
                     name = names.get(tid) or "native (OpenCV / BLAS pools)"
                     # threads already running count from now, threads born during the run from zero

@@ -27,7 +27,11 @@ nodes:
         intrinsics: [458.654, 457.296, 367.215, 248.375]  # fx fy cx cy, pixels (EuRoC cam0)
         distortion: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]  # k1 k2 p1 p2
       n_features: 1000                 # ORB keypoints per frame
-      mapping: inline                  # local mapping in the same thread (repeatable runs)
+      mapping: inline                  # local mapping in the same thread, right after each keyframe (repeatable).
+                                       # 'pipelined' (its own thread, results at fixed points; also repeatable;
+                                       # free-core bound 1.29x real time against 0.67x inline on the 20 s benchmark
+                                       # walk) loses track in the 7.5 s test walk's fast corner (24 of 150 frames,
+                                       # fused poses 43 -> 24), so it is not the default yet (issue-8 note)
       keyframe_culling: true           # ORB-SLAM's 90 % redundancy rule; the helmet figures were measured with it
       world_frame: map                 # frame_id of the tracker's poses (map_1, map_2, ... after map resets)
       control_prior: true              # the fusion's camera pose in this map seeds the motion model (turns)

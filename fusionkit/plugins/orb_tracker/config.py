@@ -84,6 +84,12 @@ class OrbTrackerConfig(StrictModel):
                                     "between keyframes still overlaps with mapping); >0 = tracking never waits "
                                     "and skips keyframes while that many are queued (real-time, less accurate "
                                     "when the machine is slower than the camera)")
+    mapping_complete_turn_rad_s: float | None = Field(
+        None, ge=0, description="Pipelined mapping: a keyframe taken while the camera turns at least this fast "
+                                "(rad/s, over the last tracked step) is mapped completely, its BA, keyframe "
+                                "culling and loop closing too, before the next frame is tracked (as inline: in a "
+                                "fast turn the next frames need the refined points); 0: every keyframe (inline's "
+                                "results, in the thread); None: never")
     ba_window: int = Field(12, ge=2, description="Keyframes optimized by local bundle adjustment")
     ba_iterations: int = Field(15, ge=1, description="Function evaluations budget of local BA, scaled by parameters")
     triangulation_neighbours: int = Field(12, ge=1, description="Covisible keyframes searched for new map points")

@@ -181,6 +181,7 @@ class LocalMapper:
         self.pipelined = False
         self._taken: Keyframe | None = None  # pipelined: the keyframe taken from the queue, not yet inserted
         self._follow: dict[int, tuple[Keyframe, Arr]] = {}  # pipelined: kf id -> (reference kf, T_kf_ref)
+        self._complete: set[int] = set()  # pipelined: keyframes mapped completely before tracking goes on
         #: pipelined: the keyframe mapped last, its BA problem (None: nothing to optimize) and solution
         self._solved: tuple[Keyframe, BASetup | None, tuple[Arr, Arr, NDArray[np.bool_]] | None] | None = None
         self.error: BaseException | None = None
@@ -213,15 +214,18 @@ class LocalMapper:
         return self._queue.qsize()
 
     def insert(self, kf: Keyframe, *, interrupt_ba: bool = False,
-               follow: tuple[Keyframe, Arr] | None = None) -> None:
+               follow: tuple[Keyframe, Arr] | None = None, complete: bool = False) -> None:
         """Queue a keyframe (tracking calls this; never blocks).  ``interrupt_ba`` stops a running BA.
         ``follow`` (pipelined): the reference keyframe and ``T_kf_ref``, the keyframe's pose relative to it;
-        the keyframe follows it when the previous keyframe's BA correction is applied."""
+        the keyframe follows it when the previous keyframe's BA correction is applied.  ``complete``
+        (pipelined): map this keyframe completely (BA, culling, loop closing) before tracking may go on."""
         self._busy.set()
         if interrupt_ba:
             self._abort.set()
         if follow is not None:
             self._follow[kf.id] = follow
+        if complete:
+            self._complete.add(kf.id)
         self._queue.put(kf)
 
     def queued(self) -> list[Keyframe]:
@@ -298,9 +302,10 @@ class LocalMapper:
                 if kf is None:
                     break
                 self._map_until_ba(kf)
-                with self._points_ready:
-                    self._points_ready_id = max(self._points_ready_id, kf.id)
-                    self._points_ready.notify_all()
+                complete = kf.id in self._complete
+                self._complete.discard(kf.id)
+                if not complete:  # tracking may go on now, while the BA is solved
+                    self._signal_points_ready(kf.id)
                 setup = self._solved[1] if self._solved is not None else None
                 if setup is not None:
                     t1 = time.perf_counter()
@@ -308,17 +313,26 @@ class LocalMapper:
                     if self._record is not None:
                         self._record("local_ba", t1, time.perf_counter() - t1)
                     self._solved = (kf, setup, solution)
+                if complete:  # as inline: the BA result, culling and loop closing first
+                    self._finish_solved(None)
+                    self._signal_points_ready(kf.id)
                 if self._record is not None:
                     self._record("cycle", t0, time.perf_counter() - t0)
             except Exception as exc:  # keep the thread alive; tracking reads the error
                 log.exception("local mapping failed on keyframe %d", -1 if kf is None else kf.id)
                 self.error = exc
                 self._solved = None
+                self._complete.clear()
             finally:
                 self._taken = None
             if self._queue.empty():
                 self._busy.clear()
         self._busy.clear()
+
+    def _signal_points_ready(self, kf_id: int) -> None:
+        with self._points_ready:
+            self._points_ready_id = max(self._points_ready_id, kf_id)
+            self._points_ready.notify_all()
 
     def rescale_pending(self, s: float) -> None:
         """Pipelined: scale the BA solution not yet in the map with the map (``Tracker.rescale_map``);
@@ -350,6 +364,7 @@ class LocalMapper:
         """Pipelined: the previous keyframe's BA solution into the map, the next keyframe ``nxt`` moved
         with its reference keyframe, then the previous keyframe's after-steps (culling, loop closing)."""
         prev: Keyframe | None = None
+        moved = False
         if self._solved is not None:
             prev, setup, solution = self._solved
             self._solved = None
@@ -359,9 +374,10 @@ class LocalMapper:
                 if self._record is not None:
                     self._record("local_ba_apply", t0, time.perf_counter() - t0)
                 self.stats["ba_removed_obs"] = self.stats.get("ba_removed_obs", 0) + n
+                moved = True
         if nxt is not None and nxt.id in self._follow:
             ref, T_kf_ref = self._follow.pop(nxt.id)
-            if not ref.bad:
+            if moved and not ref.bad:  # (nothing moved: the keyframe's pose is as tracked)
                 with self.map.lock:
                     nxt.T_c_w = orthonormalize(T_kf_ref @ ref.T_c_w)
         if prev is not None:

@@ -626,12 +626,16 @@ class Tracker:
                 info[:3] = max(ch[2], 1e-6) ** -2
             kf.motion_prior = (self.ref_kf.id, orthonormalize(ch[0]), np.diag(info))
             self._count("keyframe_motion_priors")
-        follow = None
+        follow, complete = None, False
         if self.cfg.mapping == "pipelined":  # the frame's link to the keyframe, before the back end may move it
             if self.ref_kf is not None:
                 follow = (self.ref_kf, frame.T_c_w @ inv_se3(self.ref_kf.T_c_w))
-            frame.ref_kf, frame.T_rel = kf, np.eye(4)
-        self.mapper.insert(kf, follow=follow)
+            frame.ref_kf, frame.T_rel = kf, frame.T_c_w @ inv_se3(kf.T_c_w)  # (the identity, rounded as inline)
+            sync = self.cfg.mapping_complete_turn_rad_s
+            complete = sync is not None and kf.turn_rate_rad_s >= sync
+            if complete:
+                self._count("keyframes_mapped_completely")
+        self.mapper.insert(kf, follow=follow, complete=complete)
         self.ref_kf = kf
         self.frames_since_kf = 0
         self._count("keyframes")

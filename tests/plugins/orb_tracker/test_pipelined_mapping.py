@@ -35,15 +35,16 @@ def walk() -> tuple[list[CameraFrame], dict[str, Any]]:
     return frames, CameraModel.from_calibration(rec.calibration().cameras["cam0"]).config()
 
 
-def _tracker(camera: dict[str, Any], mode: str) -> Tracker:
-    cfg = OrbTrackerConfig.model_validate({"camera": camera, "mapping": mode, "n_features": 1000})
+def _tracker(camera: dict[str, Any], mode: str, **params: Any) -> Tracker:
+    cfg = OrbTrackerConfig.model_validate({"camera": camera, "mapping": mode, "n_features": 1000, **params})
     cam = CameraModel.from_config(cfg.camera)
     assert cam is not None
     return Tracker(cfg, cam)
 
 
-def _run(frames: list[CameraFrame], camera: dict[str, Any], mode: str) -> tuple[list[str], np.ndarray, Tracker]:
-    tr = _tracker(camera, mode)
+def _run(frames: list[CameraFrame], camera: dict[str, Any], mode: str,
+         **params: Any) -> tuple[list[str], np.ndarray, Tracker]:
+    tr = _tracker(camera, mode, **params)
     states, poses = [], []
     for f in frames:
         state, T = tr.track(f.t_ns, to_grey(np.asarray(f.image)))
@@ -76,8 +77,22 @@ def test_pipelined_runs_do_not_depend_on_the_back_ends_speed(walk: Any, pipeline
     states2, poses2, tr2 = _run(frames, camera, "pipelined")
     assert states2 == states
     assert np.array_equal(poses2, poses)  # bit for bit: the same map at every frame
-    assert tr2.counters == tr.counters
+    timing = "waited_for_new_points"  # whether the tracker found the thread done is timing, nothing else is
+    assert {k: v for k, v in tr2.counters.items() if k != timing} == {k: v for k, v in tr.counters.items()
+                                                                       if k != timing}
     assert tr2.mapper.stats == tr.mapper.stats
+
+
+def test_pipelined_with_every_keyframe_mapped_completely_is_inline(walk: Any) -> None:
+    """``mapping_complete_turn_rad_s: 0``: every keyframe is mapped completely in the thread before the
+    next frame, the steps and their order are inline's, and so are the poses, bit for bit."""
+    frames, camera = walk
+    states, poses, tr = _run(frames, camera, "inline")
+    cfg = {"mapping_complete_turn_rad_s": 0.0}
+    states2, poses2, tr2 = _run(frames, camera, "pipelined", **cfg)
+    assert states2 == states
+    assert np.array_equal(poses2, poses)
+    assert tr2.counters["keyframes_mapped_completely"] == tr2.counters["keyframes"] == tr.counters["keyframes"]
 
 
 def test_tracking_goes_on_while_the_back_end_solves(walk: Any, monkeypatch: pytest.MonkeyPatch) -> None:
