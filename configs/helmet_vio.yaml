@@ -31,7 +31,8 @@ nodes:
                                        # 'pipelined' (its own thread, results at fixed points; also repeatable;
                                        # free-core bound 1.29x real time against 0.67x inline on the 20 s benchmark
                                        # walk) loses track in the 7.5 s test walk's fast corner (24 of 150 frames,
-                                       # fused poses 43 -> 24), so it is not the default yet (issue-8 note)
+                                       # fused poses 43 -> 24; measured before the weighted prior below), so it is
+                                       # not the default yet (issue-8 note)
       keyframe_culling: true           # ORB-SLAM's 90 % redundancy rule; the helmet figures were measured with it
       world_frame: map                 # frame_id of the tracker's poses (map_1, map_2, ... after map resets)
       control_prior: true              # the fusion's camera pose in this map seeds the motion model (turns)
