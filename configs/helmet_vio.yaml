@@ -36,11 +36,14 @@ nodes:
       keyframe_culling: true           # ORB-SLAM's 90 % redundancy rule; the helmet figures were measured with it
       world_frame: map                 # frame_id of the tracker's poses (map_1, map_2, ... after map resets)
       control_prior: true              # the fusion's camera pose in this map seeds the motion model (turns)
-      prior_rotation_std_rad: 1.0e-3   # ... and in fast turns it is a weighted term of the pose optimization:
-                                       # sigma of its frame-to-frame rotation (the gyro's, as measured against
-                                       # the truth in 3.4 rad/s corners: about 1 mrad per 50 ms frame)
-      prior_translation_std_frac: 0.05 # sigma of its translation (the fused velocity, at the map's own scale
-                                       # from before the turn), fraction of the step
+      prior_rotation_std_rad: null     # 1.0e-3: in fast turns the prior is also a weighted term of the pose
+                                       # optimization, sigma of its frame-to-frame rotation (the gyro's, measured
+                                       # against the truth in 3.4 rad/s corners: about 1 mrad per 50 ms frame);
+                                       # off: on the 30 s walks it gave square_cw 0.310 m (0.470 off), head_turns
+                                       # 0.169 m (0.253), circle_in 0.086 m (0.084) but linear 0.696 m (0.363),
+                                       # and larger Sim(3) scale errors (issue-8 vi-turns note)
+      prior_translation_std_frac: 0.05 # with it: sigma of its translation (the fused velocity, at the map's own
+                                       # scale from before the turn), fraction of the step
       prior_min_turn_rad_s: 1.0        # only in turns faster than 1 rad/s (monocular translation is weak there)
       prior_keyframe_motion: true      # turn keyframes keep the chained prior as a local-BA relative-pose term
       camera_frame: cam0               # the reported pose is of cam0

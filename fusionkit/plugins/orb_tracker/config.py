@@ -179,7 +179,8 @@ class OrbTrackerConfig(StrictModel):
     prior_rotation_std_rad: float | None = Field(
         None, gt=0, description="Sigma of a control prior's frame-to-frame rotation, rad: with it the prior is "
                                 "also a weighted term of the pose optimization (not only the motion model's "
-                                "seed); None = seed only")
+                                "seed), and its newest pose is extrapolated to the frame time (it may "
+                                "lag a sample); None = seed only, as it comes")
     prior_translation_std_frac: float | None = Field(
         None, gt=0, description="Sigma of a control prior's frame-to-frame translation, as a fraction of its "
                                 "length (map units at the sender's scale); None = no translation term")

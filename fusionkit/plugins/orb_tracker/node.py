@@ -210,7 +210,8 @@ class OrbTracker:
         if self._control_poses:  # camera poses in this map already: T_c1_c0 directly
             a = _pose_at(self._control_poses, t0, tol_ns=20_000_000)
             b = _pose_at(self._control_poses, t1, tol_ns=20_000_000)
-            b = self._extrapolated(t1, b)
+            if self.c.prior_rotation_std_rad is not None:  # with the weighted prior only (measured with it)
+                b = self._extrapolated(t1, b)
             if a is not None and b is not None:
                 self.ctx.count("control_priors_used")
                 self._prior_from_control = True

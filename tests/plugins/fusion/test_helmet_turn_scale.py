@@ -58,9 +58,10 @@ def turn_step_scale(out: Path, tracker_params: dict[str, object]) -> tuple[float
 
 
 def test_inertial_prior_keeps_the_map_scale_through_a_fast_corner(tmp_path: Path) -> None:
-    in_turn, after = turn_step_scale(tmp_path, {})
+    in_turn, after = turn_step_scale(tmp_path, {"prior_rotation_std_rad": 1e-3, "prior_translation_std_frac": 0.05,
+                                                "prior_min_turn_rad_s": 1.0})
     # measured (the step scale in the turn and after it, over the one before it): 0.975 and 0.983 with the
-    # config's prior; 0.838 and 1.026 with the prior as the motion model's seed only (prior_rotation_std_rad
-    # and prior_translation_std_frac None); 1.010 and 1.070 with the rotation term only
+    # prior weighted as here; 0.838 and 1.026 with the prior as the motion model's seed only (no weighted terms,
+    # the seed extrapolated to the frame time); 1.010 and 1.070 with the rotation term only
     assert abs(in_turn - 1.0) < 0.08, in_turn
     assert abs(after - 1.0) < 0.05, after
