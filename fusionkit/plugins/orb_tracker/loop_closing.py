@@ -21,6 +21,9 @@ ORB-SLAM's loop closer:
    graph (consecutive keyframes, covisibility edges of weight >= 100, all loop edges; the loop keyframe
    held) spreads the correction over the whole map, and every point follows its reference keyframe.
    Keyframes still queued for mapping are re-posed on their (moved) points.
+4. **Global bundle adjustment** (``global_ba_iterations > 0``, :mod:`global_ba`): after each
+   correction, of the whole map; in its own thread when mapping has one (merged into the map, with
+   what was made meanwhile, at the next keyframe), at once when mapping is inline.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from numpy.typing import NDArray
 
 from fusionkit.core.frames import Sim3, inv_se3
 from fusionkit.plugins.orb_tracker.camera import CameraModel
+from fusionkit.plugins.orb_tracker.global_ba import GlobalBA
 from fusionkit.plugins.orb_tracker.matching import TH_LOW, match_brute_force, match_windowed
 from fusionkit.plugins.orb_tracker.optimize import optimize_pose, project_points
 from fusionkit.plugins.orb_tracker.posegraph import (
@@ -72,7 +76,8 @@ class LoopCloser:
                  global_ba_iterations: int = 0, covisibility_weights: bool = False,
                  stats: dict[str, int] | None = None,
                  record: Callable[[str, float, float], None] | None = None,
-                 queued: Callable[[], list[Keyframe]] | None = None) -> None:
+                 queued: Callable[[], list[Keyframe]] | None = None,
+                 threaded: Callable[[], bool] | None = None) -> None:
         self.map = smap
         self.camera = camera
         self.level_sigma2 = level_sigma2
@@ -91,6 +96,12 @@ class LoopCloser:
         self.stats = stats if stats is not None else {}
         self._record = record
         self._queued = queued
+        self._threaded = threaded
+        #: the global BA after each correction (its own thread when mapping has one), or None
+        self.global_ba: GlobalBA | None = None
+        if global_ba_iterations > 0:
+            self.global_ba = GlobalBA(smap, camera, level_sigma2, iterations=global_ba_iterations,
+                                      stats=self.stats, record=record, queued=queued)
         self._groups: list[tuple[set[int], int]] = []
         self.last_loop_kf = -(10**9)
         self.loop_edges: list[tuple[int, int]] = []
@@ -107,6 +118,8 @@ class LoopCloser:
     # ---- entry point
     def process(self, kf: Keyframe) -> bool:
         """Add the keyframe to the database; detect, verify and close a loop.  True when one was closed."""
+        if self.global_ba is not None:
+            self.global_ba.poll()  # a global BA that finished meanwhile: merged here, between keyframes
         if kf.bad:
             return False
         t0 = time.perf_counter()
@@ -273,6 +286,8 @@ class LoopCloser:
     # ---- correction
     def _correct(self, kf: Keyframe, loop_kf: Keyframe, S_cw: Sim3, loop_pids: NDArray[np.int64]) -> None:
         smap = self.map
+        if self.global_ba is not None:
+            self.global_ba.abort()  # its snapshot is of the map before this correction
         with smap.lock:
             # the current keyframe's neighbourhood (ORB-SLAM's connections: >= 15 shared points), never
             # a keyframe of the loop's side
@@ -380,8 +395,9 @@ class LoopCloser:
             shift = S_meas[node[last.id]].inverse() @ S_opt[node[last.id]]
             for q in self._queued() if self._queued is not None else []:
                 self._repose(q, shift)
-        if self.global_ba_iterations > 0:
-            self._global_ba()
+        if self.global_ba is not None:
+            self.global_ba.threaded = self._threaded() if self._threaded is not None else False
+            self.global_ba.start()
         self.loop_edges.extend(loop_links)
         self.last_loop_kf = kf.id
         self.loops.append((kf.id, loop_kf.id, kf.t_ns))
@@ -390,26 +406,10 @@ class LoopCloser:
                  "%d points fused", kf.id, kf.t_ns / 1e9, loop_kf.id, loop_kf.t_ns / 1e9,
                  S_cw.s, len(edges), fused)
 
-    def _global_ba(self) -> None:
-        """Full BA on the corrected map; keyframes queued meanwhile follow the newest optimised one."""
-        from fusionkit.plugins.orb_tracker.global_ba import global_bundle_adjust
-
-        with self.map.lock:
-            kfs = self.map.good_keyframes()
-            if not kfs:
-                return
-            last = max(kfs, key=lambda k: k.id)
-            before = sim3_from_se3(last.T_c_w)
-        t0 = time.perf_counter()
-        removed = global_bundle_adjust(self.map, self.camera, self.level_sigma2,
-                                       iterations=self.global_ba_iterations)
-        self._timed("global_ba", t0)
-        self._count("global_ba")
-        self._count("global_ba_removed_obs", removed)
-        with self.map.lock:
-            shift = before.inverse() @ sim3_from_se3(last.T_c_w)
-            for q in self._queued() if self._queued is not None else []:
-                self._repose(q, shift)
+    def close(self, *, wait: bool = True) -> None:
+        """End of the run: wait for a running global BA and merge it (``wait``), or drop it."""
+        if self.global_ba is not None:
+            self.global_ba.close(wait=wait)
 
     def _fuse_into(self, k: Keyframe, loop_pids: NDArray[np.int64]) -> int:
         smap = self.map
@@ -476,6 +476,6 @@ def attach_back_end(mapper: Any, smap: SlamMap, camera: CameraModel, level_sigma
     closer = LoopCloser(smap, camera, level_sigma2, db, min_consistency=min_consistency, min_matches=min_matches,
                         global_ba_iterations=global_ba_iterations, covisibility_weights=covisibility_weights,
                         stats=stats, record=record,
-                        queued=mapper.queued)
+                        queued=mapper.queued, threaded=lambda: bool(mapper.threaded))
     mapper.after_keyframe.append(("loop_closing", closer.process))
     return closer

@@ -107,6 +107,9 @@ class Tracker:
         old = getattr(self, "mapper", None)
         if old is not None:
             old.stop()
+        old_closer = getattr(self, "loop_closer", None)
+        if old_closer is not None:
+            old_closer.close(wait=False)  # a global BA of the dropped map is dropped with it
         self.map = smap if smap is not None else SlamMap()
         self.mapper = LocalMapper(self.map, self.camera, self.sigma2, ba_window=self.cfg.ba_window,
                                   neighbours=self.cfg.triangulation_neighbours, ba_nfev=self.cfg.ba_iterations,
@@ -160,6 +163,8 @@ class Tracker:
         self.mapper.stop()
         if self.cfg.mapping == "inline":
             self.mapper.process_pending()
+        if self.loop_closer is not None:
+            self.loop_closer.close()  # a global BA still running: waited for and merged
 
     # ---- entry point
     def track(self, t_ns: int, grey: NDArray[np.uint8], prior_T_cur_last: Arr | None = None,

@@ -193,3 +193,90 @@ def test_global_ba_after_the_loop_removes_what_the_pose_graph_leaves() -> None:
     assert closer.stats.get("global_ba", 0) == len(closer.loops) >= 1
     # the pose graph alone leaves about 0.026 m here (test above: < 0.35 x 0.124 m)
     assert after < 0.05 * before, (before, after)
+
+
+def test_global_ba_merge_carries_a_keyframe_and_points_made_meanwhile() -> None:
+    """Thread mode solves a snapshot while mapping goes on.  A keyframe made after the snapshot follows
+    its parent (most covisible) keyframe, and a point it made follows it: both keep where they are
+    relative to that keyframe (translation scaled with the map), while the snapshot's keyframes and
+    points take the optimised values."""
+    from fusionkit.plugins.orb_tracker.global_ba import merge_global_ba, solve_global_ba, take_snapshot
+
+    smap, _, _ = synthetic_loop(n_kf=40, laps=0.6)  # drifted: the global BA moves the newest keyframes
+    sig2 = np.ones(8)
+    snap = take_snapshot(smap, sig2)
+    assert snap is not None and len(snap.kf_ids) == 40
+    parent = smap.keyframes[39]
+    # made "during" the global BA: a keyframe 5 cm ahead of keyframe 39, and 50 points it triangulated
+    T_new = np.eye(4)
+    T_new[2, 3] = -0.05
+    T_n = T_new @ parent.T_c_w
+    feats = parent.feats
+    kf = Keyframe(smap.new_keyframe_id(), parent.t_ns + 100_000_000, T_n.copy(), feats,
+                  -np.ones(len(feats), dtype=np.int64))
+    smap.add_keyframe(kf)
+    kf.covis = {39: 200, 38: 120}
+    rng = np.random.default_rng(3)
+    Xc = np.column_stack([rng.uniform(-1, 1, 50), rng.uniform(-0.6, 0.6, 50), rng.uniform(2, 4, 50)])
+    X_w = (Xc - T_n[:3, 3]) @ T_n[:3, :3]
+    n0 = smap.n
+    smap._grow(n0 + 50)
+    ids = np.arange(n0, n0 + 50)
+    smap.pos[ids] = X_w
+    smap.valid[ids] = True
+    smap.first_kf[ids] = kf.id
+    smap.obs.extend({kf.id: i} for i in range(50))
+    smap.n += 50
+    kf.point_ids[:50] = ids
+    T39_before = parent.T_c_w.copy()
+    sol = solve_global_ba(snap.prob, K, max_iterations=5)
+    st = merge_global_ba(smap, snap, sol)
+    assert st.keyframes == 40 and st.new_keyframes == 1 and st.new_points == 50
+    # keyframe 39 took its optimised pose and moved: the test is not trivial
+    assert np.allclose(parent.T_c_w, sol.poses[39])
+    moved = np.linalg.norm(inv_se3(parent.T_c_w)[:3, 3] - inv_se3(T39_before)[:3, 3])
+    assert moved > 0.02, moved
+    # the new keyframe kept its pose relative to keyframe 39 (rotation exactly, translation scaled)
+    rel_before = T_n @ inv_se3(T39_before)
+    rel_after = kf.T_c_w @ inv_se3(parent.T_c_w)
+    assert np.allclose(rel_after[:3, :3], rel_before[:3, :3], atol=1e-9)
+    s = np.linalg.norm(rel_after[:3, 3]) / np.linalg.norm(rel_before[:3, 3])
+    assert 0.5 < s < 2.0
+    assert np.allclose(rel_after[:3, 3], s * rel_before[:3, 3], atol=1e-9)
+    # its points are where they were in its camera frame (scaled the same): the same image positions
+    Xc_after = smap.pos[ids] @ kf.T_c_w[:3, :3].T + kf.T_c_w[:3, 3]
+    assert np.allclose(Xc_after, s * Xc, atol=1e-9)
+    assert np.linalg.norm(smap.pos[ids] - X_w, axis=1).min() > 0.01  # and they moved in the world
+    # the snapshot's points took the optimised positions
+    alive = smap.valid[snap.pids]
+    assert np.allclose(smap.pos[snap.pids[alive]], sol.points[alive])
+
+
+def _redundant_by_loop(smap: SlamMap, kf: Keyframe, ratio: float, min_observers: int = 3) -> bool:
+    """ORB-SLAM's rule written observation by observation (the reference for the vectorised check)."""
+    pids = [(i, int(p)) for i, p in enumerate(kf.point_ids) if p >= 0 and smap.valid[p]]
+    if not pids:
+        return False
+    redundant = 0
+    for i, pid in pids:
+        n = sum(1 for kid, j in smap.obs[pid].items() if kid != kf.id and kid in smap.keyframes
+                and not smap.keyframes[kid].bad and smap.keyframes[kid].feats.octave[j] <= kf.feats.octave[i] + 1)
+        redundant += n >= min_observers
+    return redundant > ratio * len(pids)
+
+
+def test_vectorised_redundancy_matches_the_observation_loop() -> None:
+    from fusionkit.plugins.orb_tracker.culling import is_redundant
+
+    smap, _, _ = synthetic_loop(n_kf=50, laps=0.5, drift=False)
+    rng = np.random.default_rng(1)
+    for kf in list(smap.keyframes.values())[::7]:  # some keyframes out, as culling leaves a map
+        kf.feats.octave[:] = rng.integers(0, 4, len(kf.feats.octave))
+    smap.set_bad(smap.keyframes[20])
+    answers = []
+    for ratio in (0.3, 0.6, 0.9):
+        for kf in smap.good_keyframes():
+            ref = _redundant_by_loop(smap, kf, ratio)
+            assert is_redundant(smap, kf, ratio) == ref, (kf.id, ratio)
+            answers.append(ref)
+    assert any(answers) and not all(answers)  # both answers occur
