@@ -37,13 +37,18 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.sparse import csr_matrix
 
+from fusionkit.core.frames import exp_so3
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.optimize import (
+    CHI2_2DOF,
     BAProblem,
+    _huber,
+    _obs_jacobians,
+    _obs_residuals,
     optimize_pose,
     orthonormalize,
-    solve_local_ba,
 )
 from fusionkit.plugins.orb_tracker.slam_map import Keyframe, SlamMap
 
@@ -105,17 +110,143 @@ def take_snapshot(smap: SlamMap, level_sigma2: Arr) -> Snapshot | None:
 
 def solve_global_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                     should_stop: Callable[[], bool] | None = None) -> Solution:
-    """Levenberg-Marquardt over the free poses and all points, points eliminated by the Schur complement:
-    the local BA's solver (:func:`~fusionkit.plugins.orb_tracker.optimize.solve_local_ba`, whose
-    large products are scipy sparse and numpy LAPACK calls that release the GIL), on the snapshot."""
-    iterations = [0]
+    """Levenberg-Marquardt over the free poses and all points, points eliminated (Schur complement).
 
-    def stop() -> bool:
-        iterations[0] += 1
-        return should_stop is not None and should_stop()
+    The same residuals, Jacobians, Huber weights (delta = sqrt(5.991)), damping and steps as the local
+    BA (:func:`~fusionkit.plugins.orb_tracker.optimize.solve_local_ba`), laid out for a whole map:
 
-    poses, pts, ok = solve_local_ba(prob, K, max_iterations=max_iterations, should_stop=stop)
-    return Solution(poses, pts, ok, min(iterations[0], max_iterations))
+    * the weights are folded into the Jacobians as ``sqrt(w)`` (no weighted copies);
+    * the pose-point block ``W`` and ``Y = W V^-1`` are CSR matrices whose structure (``int32``
+      indices, keyframe by keyframe) is built once; each iteration only refills their values;
+    * ``S = U - Y W^T`` (scipy's sparse product, which releases the GIL) is then factored dense by
+      numpy's Cholesky (which releases it too), so tracking runs on while this thread solves.
+
+    On the saved 331-keyframe square map (225 000 observations) this holds about half the memory
+    of the local BA's layout for the same result.
+    """
+    poses = prob.poses.copy()
+    pts = prob.points.copy()
+    n_kf, n_pt = len(poses), len(pts)
+    has_obs = np.bincount(prob.obs_kf, minlength=n_kf) > 0  # a keyframe that sees nothing stays put
+    free = np.flatnonzero(~prob.fixed & has_obs)
+    nf = len(free)
+    slot = -np.ones(n_kf, dtype=np.intp)
+    slot[free] = np.arange(nf)
+    okf, opt, isg = prob.obs_kf, prob.obs_pt, prob.inv_sigma
+    m = len(okf)
+    delta = float(np.sqrt(CHI2_2DOF))
+    s_obs = slot[okf]
+    hc = np.flatnonzero(s_obs >= 0)
+    hc = hc[np.lexsort((opt[hc], s_obs[hc]))]  # by keyframe slot, then point: CSR row order
+    s_hc, p_hc = s_obs[hc], opt[hc]
+    mc = len(hc)
+    by_point = csr_matrix((np.ones(m), (opt, np.arange(m))), shape=(n_pt, m))
+    by_point_c = csr_matrix((np.ones(mc), (p_hc, np.arange(mc))), shape=(n_pt, mc))
+    by_kf = csr_matrix((np.ones(mc), (s_hc, np.arange(mc))), shape=(nf, mc))
+    bounds = np.searchsorted(s_hc, np.arange(nf + 1))
+    # CSR of the (6 nf, 3 n_pt) blocks: row 6 s + i holds, for each observation a of slot s, the
+    # three columns 3 p_a + (0, 1, 2); values W[a, i, :]
+    n_row = np.diff(bounds) * 3  # entries per row, the same for the six rows of a keyframe
+    indptr = np.concatenate([[0], np.cumsum(np.repeat(n_row, 6))]).astype(np.int64)
+    cols_kf = (3 * p_hc[:, None] + np.arange(3)[None, :]).astype(np.int32)  # (mc, 3)
+    indices = np.concatenate([np.tile(cols_kf[bounds[s]: bounds[s + 1]].ravel(), 6) for s in range(nf)]
+                             or [np.zeros(0, np.int32)]).astype(np.int32)
+    del cols_kf
+    # where each CSR value comes from in the flat (mc, 6, 3) blocks: one gather per matrix
+    i6, k3 = np.arange(6)[:, None, None], np.arange(3)[None, None, :]
+    take = np.concatenate([(18 * np.arange(bounds[s], bounds[s + 1])[None, :, None] + 3 * i6 + k3).ravel()
+                           for s in range(nf)] or [np.zeros(0, np.intp)]).astype(np.int32)
+
+    def as_csr(blocks: Arr) -> csr_matrix:
+        """(mc, 6, 3) blocks in the row order above -> the (6 nf, 3 n_pt) CSR matrix."""
+        return csr_matrix((blocks.reshape(-1)[take], indices, indptr), shape=(6 * nf, 3 * n_pt))
+
+    eye3, eye6 = np.eye(3), np.eye(6)
+    blk = np.arange(nf)
+
+    def total_cost(r: Arr) -> float:
+        return float(_huber((r * r).sum(1), delta)[0].sum())
+
+    r, Xc = _obs_residuals(poses, pts, okf, opt, prob.uv, isg, K)
+    cost = total_cost(r)
+    lam = 1e-3
+    it = 0
+    while it < max_iterations:
+        if should_stop is not None and should_stop():
+            break
+        it += 1
+        Jc, Jp = _obs_jacobians(poses, Xc, okf, isg, K)
+        sw = np.sqrt(_huber((r * r).sum(1), delta)[1])
+        Jc *= sw[:, None, None]
+        Jp *= sw[:, None, None]
+        rw = r * sw[:, None]
+        JpT = Jp.transpose(0, 2, 1)
+        V = np.asarray(by_point @ (JpT @ Jp).reshape(m, 9)).reshape(n_pt, 3, 3)
+        gp = np.asarray(by_point @ (JpT @ rw[:, :, None])[:, :, 0])
+        Jc_h = Jc[hc]
+        U = np.empty((nf, 6, 6))
+        gc = np.empty((nf, 6))
+        rw_h = rw[hc]
+        for s_i in range(nf):  # one BLAS product per keyframe
+            A = Jc_h[bounds[s_i]: bounds[s_i + 1]].reshape(-1, 6)
+            U[s_i] = A.T @ A
+            gc[s_i] = A.T @ rw_h[bounds[s_i]: bounds[s_i + 1]].reshape(-1)
+        Wo = Jc_h.transpose(0, 2, 1) @ Jp[hc]  # (mc, 6, 3)
+        del Jc, Jp, JpT, Jc_h, rw_h
+        Wm = as_csr(Wo)
+        WmT = Wm.T.tocsr()
+        converged = False
+        while True:
+            Vd = V + (lam * np.einsum("nii->ni", V) + 1e-9)[:, :, None] * eye3
+            Vinv = np.linalg.inv(Vd)
+            Yo = Wo @ Vinv[p_hc]
+            Ym = as_csr(Yo)
+            S = -(Ym @ WmT).toarray()
+            S4 = S.reshape(nf, 6, nf, 6)
+            S4[blk, :, blk, :] += U + (lam * np.einsum("nii->ni", U) + 1e-9)[:, :, None] * eye6
+            b_rhs = -gc.ravel() + np.asarray(by_kf @ (Yo @ gp[p_hc][:, :, None])[:, :, 0]).ravel()
+            del Yo, Ym
+            del S4
+            dc = _cholesky_solve(S, b_rhs).reshape(nf, 6)
+            del S
+            rhs = -gp - np.asarray(by_point_c @ (Wo.transpose(0, 2, 1) @ dc[s_hc][:, :, None])[:, :, 0])
+            dp = np.einsum("nij,nj->ni", Vinv, rhs)
+            new_poses = poses.copy()
+            for s_i, k in enumerate(free.tolist()):
+                dR = exp_so3(dc[s_i, 3:])
+                new_poses[k, :3, :3] = dR @ poses[k, :3, :3]
+                new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + dc[s_i, :3]
+            new_pts = pts + dp
+            r_new, Xc_new = _obs_residuals(new_poses, new_pts, okf, opt, prob.uv, isg, K)
+            c_new = total_cost(r_new)
+            if np.isfinite(c_new) and c_new < cost:
+                converged = (cost - c_new) < 1e-6 * cost
+                poses, pts, r, Xc, cost = new_poses, new_pts, r_new, Xc_new, c_new
+                lam = max(lam / 3.0, 1e-7)
+                break
+            lam *= 4.0
+            if lam > 1e4:
+                converged = True
+                break
+        del Wo, Wm, WmT
+        if converged:
+            break
+    ok = ((r * r).sum(1) < CHI2_2DOF) & (Xc[:, 2] > 0)
+    return Solution(orthonormalize(poses), pts, ok, it)
+
+
+def _cholesky_solve(S: Arr, b: Arr) -> Arr:
+    """``S x = b`` for the symmetric positive definite reduced camera matrix (numpy: no GIL held)."""
+    if len(b) == 0:
+        return np.zeros(0)
+    try:
+        L = np.linalg.cholesky(S)
+        return np.asarray(np.linalg.solve(L.T, np.linalg.solve(L, b)))
+    except np.linalg.LinAlgError:
+        try:
+            return np.asarray(np.linalg.solve(S, b))
+        except np.linalg.LinAlgError:
+            return np.zeros(len(b))
 
 
 @dataclass
@@ -288,7 +419,9 @@ class GlobalBA:
             sol = self._solve_timed(snap, stop)
             self._merge(snap, sol)
             return
-        self._thread = threading.Thread(target=self._run, args=(snap, stop), name="orb_global_ba", daemon=True)
+        previous = self._thread
+        self._thread = threading.Thread(target=self._run, args=(snap, stop, previous), name="orb_global_ba",
+                                        daemon=True)
         self._thread.start()
 
     def _solve_timed(self, snap: Snapshot, stop: threading.Event) -> Solution:
@@ -300,7 +433,9 @@ class GlobalBA:
                  len(snap.kf_ids), len(snap.pids), len(snap.obs_kp), sol.iterations, time.perf_counter() - t0)
         return sol
 
-    def _run(self, snap: Snapshot, stop: threading.Event) -> None:
+    def _run(self, snap: Snapshot, stop: threading.Event, previous: threading.Thread | None) -> None:
+        if previous is not None:
+            previous.join()  # the aborted one stops at its next iteration: never two solves at once
         try:
             sol = self._solve_timed(snap, stop)
         except Exception as exc:  # the map stays as it is; the back end goes on

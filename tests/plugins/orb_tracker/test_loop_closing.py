@@ -280,3 +280,21 @@ def test_vectorised_redundancy_matches_the_observation_loop() -> None:
             assert is_redundant(smap, kf, ratio) == ref, (kf.id, ratio)
             answers.append(ref)
     assert any(answers) and not all(answers)  # both answers occur
+
+
+def test_global_ba_solver_equals_the_local_ba_solver() -> None:
+    """The global BA's leaner layout (weights folded into the Jacobians, CSR blocks refilled in place)
+    takes the same Levenberg-Marquardt steps as the local BA's solver."""
+    from fusionkit.plugins.orb_tracker.global_ba import solve_global_ba, take_snapshot
+    from fusionkit.plugins.orb_tracker.optimize import solve_local_ba
+
+    smap, _, _ = synthetic_loop(n_kf=30, laps=0.5)
+    snap = take_snapshot(smap, np.ones(8))
+    assert snap is not None
+    sol = solve_global_ba(snap.prob, K, max_iterations=4)
+    poses, pts, ok = solve_local_ba(snap.prob, K, max_iterations=4)
+    assert sol.iterations == 4
+    assert np.abs(sol.poses - snap.prob.poses).max() > 1e-3  # it moved
+    assert np.allclose(sol.poses, poses, atol=1e-8)
+    assert np.allclose(sol.points, pts, atol=1e-8)
+    assert np.array_equal(sol.ok, ok)
