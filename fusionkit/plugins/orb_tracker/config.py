@@ -142,10 +142,12 @@ class OrbTrackerConfig(StrictModel):
                                                                   "(count)")
     loop_min_matches: int = Field(40, ge=10, description="Map point matches a Sim3-verified loop needs, "
                                                          "counted by projection of the loop's neighbourhood")
-    loop_global_ba_iterations: int = Field(0, ge=0, le=100, description="Levenberg-Marquardt iterations of a "
-                                                                   "global bundle adjustment (every keyframe "
-                                                                   "and point) after each loop correction, "
-                                                                   "as ORB-SLAM runs one; 0 = none (count)")
+    loop_global_ba_iterations: int = Field(
+        10, ge=0, le=100, description="Levenberg-Marquardt iterations of a global bundle adjustment (every "
+                                      "keyframe and point) after each loop correction, as ORB-SLAM runs one: "
+                                      "in its own thread with `mapping: thread` (tracking and local mapping "
+                                      "go on; merged with what they made meanwhile), at once with `inline`; "
+                                      "0 = none (count)")
     loop_covisibility_weights: bool = Field(False, description="Weight each pose-graph edge by the map points "
                                                               "its keyframes share (/100), so a loop "
                                                               "correction bends the graph where the map is "
