@@ -146,7 +146,8 @@ class OrbTrackerConfig(StrictModel):
         10, ge=0, le=100, description="Levenberg-Marquardt iterations of a global bundle adjustment (every "
                                       "keyframe and point) after each loop correction, as ORB-SLAM runs one: "
                                       "in its own thread with `mapping: thread` (tracking and local mapping "
-                                      "go on; merged with what they made meanwhile), at once with `inline`; "
+                                      "go on; merged with what they made meanwhile), at once with `inline` "
+                                      "and `pipelined` (repeatable); "
                                       "0 = none (count)")
     loop_covisibility_weights: bool = Field(False, description="Weight each pose-graph edge by the map points "
                                                               "its keyframes share (/100), so a loop "

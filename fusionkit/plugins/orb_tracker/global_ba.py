@@ -45,8 +45,6 @@ from fusionkit.plugins.orb_tracker.optimize import (
     CHI2_2DOF,
     BAProblem,
     _huber,
-    _obs_jacobians,
-    _obs_residuals,
     optimize_pose,
     orthonormalize,
 )
@@ -106,6 +104,39 @@ def take_snapshot(smap: SlamMap, level_sigma2: Arr) -> Snapshot | None:
                          np.concatenate(slots), obs_pt.astype(np.intp), np.concatenate(uvs),
                          1.0 / np.sqrt(level_sigma2[np.minimum(octv, len(level_sigma2) - 1)]))
         return Snapshot(np.array([kf.id for kf in kfs], np.int64), pids, np.concatenate(kps), prob, smap.n)
+
+
+def _obs_residuals(P: Arr, X: Arr, okf: NDArray[np.intp], opt: NDArray[np.intp], uv: Arr, isg: Arr,
+                   K: Arr) -> tuple[Arr, Arr]:
+    """Whitened residuals (m, 2) and camera-frame points (m, 3) of the observations."""
+    R = P[okf, :3, :3]
+    Xc = (R @ X[opt][:, :, None])[:, :, 0] + P[okf, :3, 3]
+    z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+    r = np.stack([K[0, 0] * Xc[:, 0] / z + K[0, 2] - uv[:, 0], K[1, 1] * Xc[:, 1] / z + K[1, 2] - uv[:, 1]], 1)
+    return r * isg[:, None], Xc
+
+
+def _obs_jacobians(P: Arr, Xc: Arr, okf: NDArray[np.intp], isg: Arr, K: Arr) -> tuple[Arr, Arr]:
+    """The observations' whitened Jacobians in closed form: pose ``J_c`` (m, 2, 6; left update
+    ``[rho | phi]``) and point ``J_p`` (m, 2, 3), at the camera-frame points ``Xc``."""
+    R = P[okf, :3, :3]
+    x, y = Xc[:, 0], Xc[:, 1]
+    z = np.where(np.abs(Xc[:, 2]) > 1e-6, Xc[:, 2], 1e-6)
+    iz = 1.0 / z
+    # whitened d(pi)/d(Xc) = [[a, 0, c], [0, d, e]]; d(Xc)/d(rho, phi) = [I | -hat(Xc)]
+    a = K[0, 0] * iz * isg
+    c = -a * x * iz
+    d = K[1, 1] * iz * isg
+    e = -d * y * iz
+    Jc = np.empty((len(okf), 2, 6))
+    Jc[:, 0, 0], Jc[:, 0, 1], Jc[:, 0, 2] = a, 0.0, c
+    Jc[:, 0, 3], Jc[:, 0, 4], Jc[:, 0, 5] = c * y, a * z - c * x, -a * y
+    Jc[:, 1, 0], Jc[:, 1, 1], Jc[:, 1, 2] = 0.0, d, e
+    Jc[:, 1, 3], Jc[:, 1, 4], Jc[:, 1, 5] = e * y - d * z, -e * x, d * x
+    Jp = np.empty((len(okf), 2, 3))
+    Jp[:, 0] = a[:, None] * R[:, 0] + c[:, None] * R[:, 2]
+    Jp[:, 1] = d[:, None] * R[:, 1] + e[:, None] * R[:, 2]
+    return Jc, Jp
 
 
 def solve_global_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,

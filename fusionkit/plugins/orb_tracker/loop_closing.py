@@ -476,6 +476,9 @@ def attach_back_end(mapper: Any, smap: SlamMap, camera: CameraModel, level_sigma
     closer = LoopCloser(smap, camera, level_sigma2, db, min_consistency=min_consistency, min_matches=min_matches,
                         global_ba_iterations=global_ba_iterations, covisibility_weights=covisibility_weights,
                         stats=stats, record=record,
-                        queued=mapper.queued, threaded=lambda: bool(mapper.threaded))
+                        queued=mapper.queued,
+                        # its own thread only beside a free-running mapping thread; inline and pipelined
+                        # mapping must stay repeatable, so there it is solved and merged at once
+                        threaded=lambda: bool(mapper.threaded) and not getattr(mapper, "pipelined", False))
     mapper.after_keyframe.append(("loop_closing", closer.process))
     return closer
