@@ -143,12 +143,13 @@ class OrbTrackerConfig(StrictModel):
     loop_min_matches: int = Field(40, ge=10, description="Map point matches a Sim3-verified loop needs, "
                                                          "counted by projection of the loop's neighbourhood")
     loop_global_ba_iterations: int = Field(
-        10, ge=0, le=100, description="Levenberg-Marquardt iterations of a global bundle adjustment (every "
+        0, ge=0, le=100, description="Levenberg-Marquardt iterations of a global bundle adjustment (every "
                                       "keyframe and point) after each loop correction, as ORB-SLAM runs one: "
                                       "in its own thread with `mapping: thread` (tracking and local mapping "
                                       "go on; merged with what they made meanwhile), at once with `inline` "
-                                      "and `pipelined` (repeatable); "
-                                      "0 = none (count)")
+                                      "and `pipelined` (repeatable); 0 = none, the default: its memory "
+                                      "(about 1.6 kB an observation while it solves) is too much for "
+                                      "long walks (count)")
     loop_covisibility_weights: bool = Field(False, description="Weight each pose-graph edge by the map points "
                                                               "its keyframes share (/100), so a loop "
                                                               "correction bends the graph where the map is "
