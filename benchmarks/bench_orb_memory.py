@@ -11,8 +11,9 @@ Side by side, in the same run, each in its own fresh process on the same frames:
 
 * ``baseline``: imports the same modules, reads every frame from its pipe and keeps the last one
   (what the pipeline holds without a map);
-* ``tracker``: :class:`Tracker` over every frame, local mapping (and loop closing, global BA) in
-  their own threads, ``--features`` ORB features (default 1000).
+* ``tracker``: :class:`Tracker` over every frame, local mapping (with loop closing) in its own
+  thread and a global BA, when ``--param loop_global_ba_iterations=10`` enables it, in another;
+  ``--features`` ORB features (default 1000).
 
 For each: peak RSS (``VmHWM`` in ``/proc/self/status``) and, for the tracker, RSS
 (``/proc/self/statm``), keyframes, map points and tracking states sampled every simulated minute,
