@@ -39,12 +39,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import csr_matrix
 
-from fusionkit.core.frames import exp_so3
 from fusionkit.plugins.orb_tracker.camera import CameraModel
 from fusionkit.plugins.orb_tracker.optimize import (
     CHI2_2DOF,
     BAProblem,
     _huber,
+    apply_pose_steps,
     optimize_pose,
     orthonormalize,
 )
@@ -242,11 +242,7 @@ def solve_global_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
             del S
             rhs = -gp - np.asarray(by_point_c @ (Wo.transpose(0, 2, 1) @ dc[s_hc][:, :, None])[:, :, 0])
             dp = np.einsum("nij,nj->ni", Vinv, rhs)
-            new_poses = poses.copy()
-            for s_i, k in enumerate(free.tolist()):
-                dR = exp_so3(dc[s_i, 3:])
-                new_poses[k, :3, :3] = dR @ poses[k, :3, :3]
-                new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + dc[s_i, :3]
+            new_poses = apply_pose_steps(poses, free, dc)
             new_pts = pts + dp
             r_new, Xc_new = _obs_residuals(new_poses, new_pts, okf, opt, prob.uv, isg, K)
             c_new = total_cost(r_new)

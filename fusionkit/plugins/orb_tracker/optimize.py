@@ -338,6 +338,17 @@ def _huber(e2: Arr, delta: float) -> tuple[Arr, Arr]:
 DENSE_W_MAX = 4_000_000
 
 
+def apply_pose_steps(poses: Arr, free: NDArray[np.intp], steps: Arr) -> Arr:
+    """Poses ``(n, 4, 4)`` with the LM step ``(len(free), 6)`` = (translation, rotation) applied on the
+    left to the free ones (the local and the global BA's update); a new array."""
+    new_poses = poses.copy()
+    for s_i, k in enumerate(free.tolist()):
+        dR = exp_so3(steps[s_i, 3:])
+        new_poses[k, :3, :3] = dR @ poses[k, :3, :3]
+        new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + steps[s_i, :3]
+    return new_poses
+
+
 def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                    should_stop: object = None) -> tuple[Arr, Arr, NDArray[np.bool_]]:
     """Levenberg-Marquardt over free poses and points, points eliminated by the Schur complement.
@@ -486,11 +497,7 @@ def solve_local_ba(prob: BAProblem, K: Arr, *, max_iterations: int = 10,
                 dcam = np.zeros((0, 6))
                 rhs = -gp
             dp = np.einsum("nij,nj->ni", Vinv, rhs)
-            new_poses = poses.copy()
-            for s_i, k in enumerate(free.tolist()):
-                dR = exp_so3(dcam[s_i, 3:])
-                new_poses[k, :3, :3] = dR @ poses[k, :3, :3]
-                new_poses[k, :3, 3] = dR @ poses[k, :3, 3] + dcam[s_i, :3]
+            new_poses = apply_pose_steps(poses, free, dcam)
             new_pts = pts + dp
             r_new, Xc_new = residuals(new_poses, new_pts)
             c_new = total_cost(r_new, new_poses)
